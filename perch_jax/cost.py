@@ -78,6 +78,17 @@ def sdf_lookup(bank, model, points):
     return jnp.where(inside, val, 1.0)
 
 
+def _count_all(masks):
+    """Sum several (h, w) boolean masks in ONE variadic reduction.
+
+    Separate ``.sum()`` calls would each re-run the fused computation that produces the masks
+    (XLA duplicates producers into every reduction); one reduce over all operands runs it once.
+    """
+    ops = tuple(m.astype(jnp.int32) for m in masks)
+    init = tuple(jnp.int32(0) for _ in ops)
+    return lax.reduce(ops, init, lambda a, b: tuple(x + y for x, y in zip(a, b)), (0, 1))
+
+
 def _window_offsets(rv: int, ru: int):
     return [(dv, du) for dv in range(-rv, rv + 1) for du in range(-ru, ru + 1)]
 
@@ -149,20 +160,10 @@ def edge_counts(depth, origins, poses, models, scene, parent, bank, params, *, r
         # Observed points inside the object's volume: transform into the model frame.
         R, t = pose[:3, :3], pose[:3, 3]
         rel = Qc - t[:, None, None]
-        qm = jnp.einsum("ji,jhw->ihw", R, rel)
+        qm = jnp.stack([R[0, i] * rel[0] + R[1, i] * rel[1] + R[2, i] * rel[2] for i in range(3)])
         in_v = Vc & (sdf_lookup(bank, model, qm) <= delta)
-        counts = [
-            drawn.sum(),
-            occluding.sum(),
-            visible.sum(),
-            clutter.sum(),
-            vis_c.sum(),
-            (vis_c & ~exp_r).sum(),
-            in_v.sum(),
-            (in_v & ~exp_o).sum(),
-            (U & Vc & (in_v | exp_o)).sum(),
-        ]
-        return jnp.stack(counts).astype(jnp.int32)
+        masks = (drawn, occluding, visible, clutter, vis_c, vis_c & ~exp_r, in_v, in_v & ~exp_o, U & Vc & (in_v | exp_o))
+        return jnp.stack(_count_all(masks))
 
     return jax.vmap(one)(depth, origins, poses, models)
 

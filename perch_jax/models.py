@@ -179,7 +179,7 @@ def check_mesh(mesh: trimesh.Trimesh, units: str, field: str = "model") -> tuple
     if float(np.linalg.norm(mesh.vertices.mean(0))) > 2 * ext_m:
         log.warning("model origin is %.3g m from its vertices; poses refer to that origin", float(np.linalg.norm(mesh.vertices.mean(0))))
     if not mesh.is_watertight:
-        log.warning("mesh is not watertight; its volume V(O) is estimated from a voxel shell and culling is checked per view")
+        log.info("mesh is not watertight (trimesh); back-face culling is checked on sample views")
     return mesh, units
 
 
@@ -211,11 +211,18 @@ def surface_error(a: trimesh.Trimesh, b: trimesh.Trimesh, n: int = 4000, seed: i
     return {"mean": round(float(d.mean()), 3), "p95": round(float(np.percentile(d, 95)), 3), "max": round(float(d.max()), 3)}
 
 
-def culling_is_exact(meshlets: Meshlets, views: int = 24, seed: int = 0) -> bool:
-    """Whether back-face culling changes no pixel of ``views`` random views of the mesh.
+CULL_TOL_M = 1e-3  # culling may move a pixel's depth by at most this (decimation folds)
 
-    "Changes no pixel": the same pixels are hit and depths agree to 1 micrometre (the two orders
-    of evaluation differ in float32 rounding only).
+
+def culling_check(meshlets: Meshlets, views: int = 24, seed: int = 0) -> dict:
+    """Whether back-face culling leaves ``views`` random views of the mesh unchanged.
+
+    Culling is exact for a closed, consistently oriented surface. Decimation can leave small folds
+    where a back face pokes in front of a front face; culling then moves those pixels' depth by
+    less than the render mesh's own error. The check accepts culling when coverage is identical
+    (at most 0.01% of pixels differ) and no depth moves by more than CULL_TOL_M.
+
+    Returns a dict: ok, pixels (hit pixels compared), coverage_diff, depth_diff_px, max_depth_diff_mm.
     """
     from perch_jax.camera import Camera
     from perch_jax.render import render_full
@@ -242,7 +249,18 @@ def culling_is_exact(meshlets: Meshlets, views: int = 24, seed: int = 0) -> bool
     poses = np.stack(poses)
     open_ = render_full(dataclasses.replace(meshlets, closed=False), poses, cam)
     culled = render_full(dataclasses.replace(meshlets, closed=True), poses, cam)
-    return bool(np.array_equal(open_ > 0, culled > 0) and np.abs(open_ - culled).max() <= 1e-6)
+    hit = open_ > 0
+    coverage = int((hit != (culled > 0)).sum())
+    both = hit & (culled > 0)
+    diff = np.abs(open_ - culled)[both]
+    out = {
+        "pixels": int(hit.sum()),
+        "coverage_diff": coverage,
+        "depth_diff_px": int((diff > 1e-6).sum()),
+        "max_depth_diff_mm": round(float(diff.max() * 1000) if diff.size else 0.0, 3),
+    }
+    out["ok"] = bool(coverage <= 1e-4 * max(out["pixels"], 1) and (diff.max() if diff.size else 0.0) <= CULL_TOL_M)
+    return out
 
 
 def load_model(
@@ -308,7 +326,9 @@ def load_model(
         error = surface_error(mesh, rmesh) if len(rf) != len(mesh.faces) else {"mean": 0.0, "p95": 0.0, "max": 0.0}
         error.update(faces_in=int(len(mesh.faces)), faces_out=int(len(rf)))
         meshlets = build_meshlets(rv, rf, closed=False)
-        meshlets = dataclasses.replace(meshlets, closed=culling_is_exact(meshlets))
+        cull = culling_check(meshlets)
+        meshlets = dataclasses.replace(meshlets, closed=cull["ok"])
+        error["culling"] = cull
         render = RenderMesh(rv, rf, meshlets, error)
         volume = build_volume(mesh)
         if resting_poses is not None:

@@ -239,8 +239,8 @@ def tiling(k: int) -> tuple[int, int]:
     return t, -(-K // t)
 
 
-@functools.partial(jax.jit, static_argnames=("closed", "K"), donate_argnames=("buf",))
-def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, closed, K):
+@functools.partial(jax.jit, static_argnames=("closed", "K", "tiled"), donate_argnames=("buf",))
+def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, closed, K, tiled=True):
     """Rasterise a work list of (pose, meshlet, tile) items with K x K patches into a z-buffer.
 
     The z-buffer is a pool of strips of full image width: pose b owns rows ``b*h .. b*h + h - 1``
@@ -257,7 +257,8 @@ def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, c
         inside its ROI.
       items: (N,) int32 flat ids ``b * M + m``; ids >= P * M are padding.
       tiles: (N,) int32 tile offset ``tr * 256 + tc`` in units of K within the triangle's patch.
-      closed: static; K: static patch size (a member of KERNELS).
+      closed: static; K: static patch size (a member of KERNELS); tiled: static, False when every
+        tile offset is 0 (saves the tile arithmetic).
     Returns:
       The updated buffer.
     """
@@ -268,7 +269,8 @@ def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, c
     b = jnp.where(valid, items // M, 0)
     m = jnp.where(valid, items % M, 0)
     sel = tris[m]  # (N, 9, S)
-    pose = [cf[:, None] for cf in _coefficients(poses[b])]  # 12 x (N, 1)
+    rows12 = poses[:, :3, :].reshape(P, 12)[b]  # one row gather: (N, 12)
+    pose = [rows12[:, k : k + 1] for k in range(12)]  # 12 x (N, 1)
     size = (image[0].astype(jnp.float32), image[1].astype(jnp.float32))
     tr = _project(sel, pose, intr, size, closed)  # (N, S) arrays
     live = tr["live"] & valid[:, None]
@@ -277,8 +279,11 @@ def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, c
     nx, ny, nz, dn = tr["plane"]
     sgn = jnp.where(tr["area"] >= 0, 1.0, -1.0)
     org = origins[b].astype(jnp.float32)  # (N, 2)
-    ti = (tiles // 256).astype(jnp.float32)[:, None] * K
-    tj = (tiles % 256).astype(jnp.float32)[:, None] * K
+    if tiled:
+        ti = (tiles // 256).astype(jnp.float32)[:, None] * K
+        tj = (tiles % 256).astype(jnp.float32)[:, None] * K
+    else:
+        ti = tj = 0.0
     # Window origin in ROI coordinates, clamped so that the K x K window fits inside the ROI; the
     # triangle's own pixel range [i0, i1] x [j0, j1] is then masked inside the window.
     r = jnp.clip(tr["i0"] + ti - org[:, 0:1], 0, (h - K).astype(jnp.float32))  # (N, S)
@@ -384,7 +389,7 @@ def chunk_size(K: int, S: int) -> int:
 
 
 def work_lists(cls: np.ndarray, S: int, spare: int):
-    """Yield (K, items, tiles) chunks: every drawn (pose, meshlet, tile) exactly once.
+    """Yield (K, items, tiles, tiled) chunks: every drawn (pose, meshlet, tile) exactly once.
 
     Args:
       cls: (B, M) prepass classes; S: triangles per meshlet; spare: a pose index whose items are
@@ -414,6 +419,7 @@ def work_lists(cls: np.ndarray, S: int, spare: int):
     for K, parts in by_kernel.items():
         ids = np.concatenate([p[0] for p in parts])
         tiles = np.concatenate([p[1] for p in parts])
+        tiled = bool(tiles.any())
         n = chunk_size(K, S)
         small = max(16, n // 16)
         s0 = 0
@@ -424,7 +430,7 @@ def work_lists(cls: np.ndarray, S: int, spare: int):
             if len(part) < length:
                 part = np.concatenate([part, np.full(length - len(part), pad, np.int32)])
                 tpart = np.concatenate([tpart, np.zeros(length - len(tpart), np.int32)])
-            yield K, part, tpart
+            yield K, part, tpart, tiled
 
 
 def rasterize(tris, closed: bool, poses, intr, size: tuple[int, int], roi: tuple[int, int], origins, cls: np.ndarray):
@@ -445,8 +451,8 @@ def rasterize(tris, closed: bool, poses, intr, size: tuple[int, int], roi: tuple
     image = jnp.asarray(np.array(size, np.int32))
     roi_a = jnp.asarray(np.array(roi, np.int32))
     S = tris.shape[2]
-    for K, items, tiles in work_lists(cls, S, spare=B + 1):
-        buf = raster_items(buf, tris, poses_p, intr, image, roi_a, org, items, tiles, closed=closed, K=K)
+    for K, items, tiles, tiled in work_lists(cls, S, spare=B + 1):
+        buf = raster_items(buf, tris, poses_p, intr, image, roi_a, org, items, tiles, closed=closed, K=K, tiled=tiled)
     return zbuffer_depth(buf, jnp.asarray(np.asarray(origins, np.int32)[:, 1]), n=B, roi=roi)
 
 
