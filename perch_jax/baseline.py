@@ -171,9 +171,15 @@ class BaselineScorer:
         )
         return out
 
-    def score(self, mid: str, poses: np.ndarray, parent_depth: np.ndarray | None = None) -> np.ndarray:
-        """Render and score a batch: (B, len(COUNTS)) counts."""
+    def score(self, mid: str, poses: np.ndarray, parent_depth: np.ndarray | None = None, chunk: int = 64) -> np.ndarray:
+        """Render and score a batch: (B, len(COUNTS)) counts.
+
+        All the batch's rays go to Open3D in one call; the NumPy cost runs in chunks of ``chunk``
+        hypotheses so that its temporaries stay in cache (measured faster than one pass over the
+        whole batch, and memory stays bounded).
+        """
         poses = np.asarray(poses, np.float32)
         origins, roi = self.roi(mid, poses)
         depth = self.render(mid, poses, origins, roi)
-        return self.counts(mid, poses, depth, origins, parent_depth)
+        out = [self.counts(mid, poses[s : s + chunk], depth[s : s + chunk], origins[s : s + chunk], parent_depth) for s in range(0, len(poses), chunk)]
+        return np.concatenate(out)

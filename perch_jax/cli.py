@@ -1,0 +1,138 @@
+"""The ``perch-jax`` command line.
+
+Every command exits 0 on success, 2 with a one-line ``error: <field>: <message>`` on bad input,
+and 1 on an unexpected failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import pathlib
+import sys
+
+import numpy as np
+
+from perch_jax.errors import InputError, PerchError
+
+
+def _floats(text: str, n: int, field: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.replace(" ", "").split(",") if x != ""]
+    except ValueError:
+        raise InputError(field, f"expected {n} comma-separated numbers, got {text!r}") from None
+    if len(vals) != n:
+        raise InputError(field, f"expected {n} comma-separated numbers, got {len(vals)}")
+    if not all(np.isfinite(vals)):
+        raise InputError(field, "numbers must be finite")
+    return vals
+
+
+def cmd_render(args) -> int:
+    from perch_jax.camera import Camera
+    from perch_jax.models import check_mesh, read_mesh
+    from perch_jax.render import build_meshlets, render_full
+
+    pose = np.array(_floats(args.pose, 16, "pose")).reshape(4, 4)
+    R = pose[:3, :3]
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-4 or np.linalg.det(R) < 0 or np.abs(pose[3] - [0, 0, 0, 1]).max() > 1e-9:
+        raise InputError("pose", "must be a rigid transform: rotation (orthonormal, det +1) and last row 0,0,0,1")
+    fx, fy, cx, cy = _floats(args.intrinsics, 4, "intrinsics")
+    size = _floats(args.size, 2, "size")
+    if any(s != int(s) for s in size):
+        raise InputError("size", "width and height must be whole numbers of pixels")
+    cam = Camera(fx, fy, cx, cy, int(size[0]), int(size[1]))
+    mesh, units = check_mesh(read_mesh(args.model), args.units)
+    # Rendered as given: no decimation, no culling (exact for any mesh).
+    ml = build_meshlets(mesh.vertices, mesh.faces, closed=False)
+    depth = render_full(ml, pose[None], cam)[0].astype(np.float32)
+    out = pathlib.Path(args.out)
+    if out.parent and not out.parent.exists():
+        raise InputError("out", f"directory {out.parent} does not exist")
+    np.save(out, depth)
+    hit = depth > 0
+    rng = f"{depth[hit].min():.4f}-{depth[hit].max():.4f} m" if hit.any() else "nothing hit"
+    print(f"{out}: {cam.width}x{cam.height} float32 depth, {int(hit.sum())} pixels hit, depth {rng} ({len(mesh.faces)} faces, units {units})")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from perch_jax import bench
+
+    return bench.main(args)
+
+
+def cmd_demo(args) -> int:
+    from perch_jax import demo
+
+    return demo.main(args)
+
+
+def cmd_model(args) -> int:
+    from perch_jax.models import load_model
+
+    m = load_model(args.model, units=args.units, symmetry=args.symmetry, render_faces=None if args.render_faces == 0 else args.render_faces)
+    s = m.summary()
+    s["diameter_m"] = round(m.diameter, 5)
+    s["resting_up_axes"] = [np.round(T[:3, :3].T @ [0, 0, 1.0], 3).tolist() for T in m.resting.transforms]
+    print(json.dumps(s, indent=None if args.json else 2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="perch-jax", description="Multi-object pose estimation by deliberative perception (PERCH).")
+    p.add_argument("-v", "--verbose", action="store_true", help="log progress and warnings")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("render", help="render a mesh at a pose to a depth .npy (debug your models)")
+    r.add_argument("--model", required=True, help="mesh file (obj, ply, stl, glb, gltf, off)")
+    r.add_argument("--units", default="auto", choices=["m", "mm", "auto"], help="units of the mesh file (default: inferred)")
+    r.add_argument("--pose", required=True, help="16 numbers: row-major 4x4 camera-from-model transform, metres")
+    r.add_argument("--intrinsics", required=True, help="fx,fy,cx,cy in pixels")
+    r.add_argument("--size", required=True, help="W,H in pixels")
+    r.add_argument("--out", required=True, help="output .npy: float32 depth in metres, 0 where nothing is hit")
+    r.set_defaults(fn=cmd_render)
+
+    b = sub.add_parser("bench", help="hypotheses scored per second, side by side with the Open3D+NumPy baseline")
+    b.add_argument("--quick", action="store_true", help="a short run (about 3 minutes on 2 cores)")
+    b.add_argument("--json", action="store_true", help="print one JSON line (progress goes to stderr)")
+    b.add_argument("--resolutions", help="comma-separated WxH scoring resolutions (default 160x120,320x240)")
+    b.add_argument("--batches", help="comma-separated batch sizes (default: 64,256,1024,4096 at 160x120 and 64,1024 at 320x240)")
+    b.add_argument("--models", type=int, help="use this many models (default 12; quick: 4)")
+    b.add_argument("--no-baseline", action="store_true", help="skip the baseline")
+    b.set_defaults(fn=cmd_bench)
+
+    d = sub.add_parser("demo", help="the built-in demo on generated objects (no external data)")
+    d.add_argument("--out", default="demo-out", help="output directory (default demo-out)")
+    d.add_argument("--seed", type=int, default=0)
+    d.set_defaults(fn=cmd_demo)
+
+    m = sub.add_parser("model", help="load and preprocess a model; print its summary")
+    m.add_argument("model", help="mesh file")
+    m.add_argument("--units", default="auto", choices=["m", "mm", "auto"])
+    m.add_argument("--symmetry", default=None, help="none | continuous[:x,y,z] | discrete:n[:x,y,z]")
+    m.add_argument("--render-faces", type=int, default=1000, help="render-mesh face target (0: keep the mesh)")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(fn=cmd_model)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.fn(args) or 0)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except PerchError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
