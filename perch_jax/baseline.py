@@ -125,7 +125,7 @@ class BaselineScorer:
             Dp = np.full((B, h, w), np.inf, np.float32)
         else:
             pp = np.pad(parent_depth, pad, constant_values=np.inf)
-            Dp = pp[(ri[:, rv : rv + h] )[:, :, None], (ci[:, ru : ru + w])[:, None, :]]
+            Dp = pp[(ri[:, rv : rv + h])[:, :, None], (ci[:, ru : ru + w])[:, None, :]]
         ii = (origins[:, 0, None] - rv + np.arange(h + 2 * rv)[None, :]).astype(np.float32)
         jj = (origins[:, 1, None] - ru + np.arange(w + 2 * ru)[None, :]).astype(np.float32)
         ry = ((ii - cam.cy) / cam.fy)[:, :, None]  # (B, H', 1)
@@ -149,7 +149,11 @@ class BaselineScorer:
         for dv in range(-rv, rv + 1):
             for du in range(-ru, ru + 1):
                 Ds = Dpad[:, rv - dv : rv - dv + h, ru - du : ru - du + w]
-                d2 = (Ds * rx[:, :, ru - du : ru - du + w] - Qc[..., 0]) ** 2 + (Ds * ry[:, rv - dv : rv - dv + h, :] - Qc[..., 1]) ** 2 + (Ds - Qc[..., 2]) ** 2
+                d2 = (
+                    (Ds * rx[:, :, ru - du : ru - du + w] - Qc[..., 0]) ** 2
+                    + (Ds * ry[:, rv - dv : rv - dv + h, :] - Qc[..., 1]) ** 2
+                    + (Ds - Qc[..., 2]) ** 2
+                )
                 exp_o |= d2 <= d2max
         vol = self.models[mid].volume
         Rm = poses[:, :3, :3].astype(np.float32)
@@ -181,5 +185,8 @@ class BaselineScorer:
         poses = np.asarray(poses, np.float32)
         origins, roi = self.roi(mid, poses)
         depth = self.render(mid, poses, origins, roi)
-        out = [self.counts(mid, poses[s : s + chunk], depth[s : s + chunk], origins[s : s + chunk], parent_depth) for s in range(0, len(poses), chunk)]
+        out = [
+            self.counts(mid, poses[s : s + chunk], depth[s : s + chunk], origins[s : s + chunk], parent_depth)
+            for s in range(0, len(poses), chunk)
+        ]
         return np.concatenate(out)

@@ -90,7 +90,9 @@ def bench_scene(models, rng):
 def hypotheses(model, T_ct, n, rng) -> np.ndarray:
     """(n, 4, 4) camera-from-model poses of ``model`` on the table within the scene's region."""
     rests = rng.choice(len(model.resting), size=n, p=model.resting.probabilities)
-    P = camera_poses(T_ct, model.resting.transforms, rests, rng.uniform(-0.18, 0.18, n), rng.uniform(-0.16, 0.12, n), rng.uniform(0, 2 * math.pi, n))
+    P = camera_poses(
+        T_ct, model.resting.transforms, rests, rng.uniform(-0.18, 0.18, n), rng.uniform(-0.16, 0.12, n), rng.uniform(0, 2 * math.pi, n)
+    )
     return P.astype(np.float32)
 
 
@@ -185,7 +187,9 @@ def run(quick: bool = False, resolutions=None, batches=None, n_models=None, base
             t_base = _timed(theirs, min_s, max_reps=1 if quick else 3)
             row["baseline_hypotheses_per_s"] = round(row["batch"] * len(models) / t_base, 1)
             row["ratio"] = round(row["hypotheses_per_s"] / row["baseline_hypotheses_per_s"], 2)
-            say(f"{row['resolution']} batch {row['batch']:5d}: baseline {row['baseline_hypotheses_per_s']:8.0f} hyp/s  ratio {row['ratio']:.2f}")
+            say(
+                f"{row['resolution']} batch {row['batch']:5d}: baseline {row['baseline_hypotheses_per_s']:8.0f} hyp/s  ratio {row['ratio']:.2f}"
+            )
     first_res = next(iter(plan_b))
     default = next((r for r in rows if r["resolution"] == f"{first_res[0]}x{first_res[1]}" and r["batch"] == 1024), rows[-1])
     dev = jax.devices()[0]

@@ -33,7 +33,7 @@ class Camera:
         validate_camera(self)
 
     @classmethod
-    def from_K(cls, K, width: int, height: int) -> "Camera":
+    def from_K(cls, K, width: int, height: int) -> Camera:
         """From a 3x3 matrix (or its 9 row-major numbers) such as BOP's ``cam_K``."""
         k = np.asarray(K, dtype=np.float64).reshape(-1)
         if k.size != 9:
@@ -50,7 +50,7 @@ class Camera:
         """(width, height) in pixels."""
         return self.width, self.height
 
-    def downsampled(self, factor: int) -> "Camera":
+    def downsampled(self, factor: int) -> Camera:
         """The camera of an image downsampled by an integer ``factor`` (blocks of factor x factor).
 
         Pixel centres map exactly: scoring pixel ``j`` is the centre of full-resolution pixels
@@ -62,8 +62,7 @@ class Camera:
         if self.width // factor < 8 or self.height // factor < 8:
             raise InputError(
                 "scoring.downsample",
-                f"factor {factor} leaves a {self.width // factor}x{self.height // factor} image; "
-                "the scoring image must be at least 8x8",
+                f"factor {factor} leaves a {self.width // factor}x{self.height // factor} image; the scoring image must be at least 8x8",
             )
         return Camera(
             self.fx / factor,
@@ -116,7 +115,10 @@ def validate_camera(cam: Camera, field: str = "intrinsics") -> None:
         raise InputError(f"{field}.fy", f"fx/fy = {cam.fx / cam.fy:.3g}; pixels that far from square are not a pinhole camera")
     # A field of view over 170 degrees is not a pinhole camera (fx < W / (2 tan 85deg)).
     if cam.fx < cam.width / (2 * math.tan(math.radians(85))) or cam.fy < cam.height / (2 * math.tan(math.radians(85))):
-        raise InputError(f"{field}.fx", f"focal length {cam.fx:g} px gives a field of view over 170 degrees for a {cam.width} px wide image; are the intrinsics for another image size?")
+        raise InputError(
+            f"{field}.fx",
+            f"focal length {cam.fx:g} px gives a field of view over 170 degrees for a {cam.width} px wide image; are the intrinsics for another image size?",
+        )
     if not (-0.5 <= cam.cx <= cam.width - 0.5) or not (-0.5 <= cam.cy <= cam.height - 0.5):
         raise InputError(
             f"{field}.cx",

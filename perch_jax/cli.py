@@ -53,7 +53,9 @@ def cmd_render(args) -> int:
     np.save(out, depth)
     hit = depth > 0
     rng = f"{depth[hit].min():.4f}-{depth[hit].max():.4f} m" if hit.any() else "nothing hit"
-    print(f"{out}: {cam.width}x{cam.height} float32 depth, {int(hit.sum())} pixels hit, depth {rng} ({len(mesh.faces)} faces, units {units})")
+    print(
+        f"{out}: {cam.width}x{cam.height} float32 depth, {int(hit.sum())} pixels hit, depth {rng} ({len(mesh.faces)} faces, units {units})"
+    )
     return 0
 
 

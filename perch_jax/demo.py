@@ -49,7 +49,9 @@ def main(args) -> int:
     names = ["box", "can", "mug"]
     paths = write_demo_objects(cache_dir() / "demo-objects", names)
     models = {n: load_model(paths[n], units="m", symmetry=demo_symmetry(n)) for n in names}
-    print(f"models: {', '.join(f'{n} ({len(m.render.faces)} faces, {len(m.resting)} resting poses)' for n, m in models.items())}  [{time.perf_counter() - t0:.1f} s]")
+    print(
+        f"models: {', '.join(f'{n} ({len(m.render.faces)} faces, {len(m.resting)} resting poses)' for n, m in models.items())}  [{time.perf_counter() - t0:.1f} s]"
+    )
     cam = Camera(*YCBV_K, 640, 480)
     T_ct = look_at_table(0.75, 45.0)
     truth = {"box": (0, -0.09, 0.06, 0.4), "can": (0, 0.02, -0.05, 0.0), "mug": (0, 0.11, 0.03, 2.2)}

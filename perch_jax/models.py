@@ -173,7 +173,10 @@ def check_mesh(mesh: trimesh.Trimesh, units: str, field: str = "model") -> tuple
     if ext_m > MAX_EXTENT_M:
         raise InputError(field, f"the model is {ext_m:.3g} m across, more than {MAX_EXTENT_M} m; are the units right (units={units!r})?")
     if ext_m < MIN_EXTENT_M:
-        raise InputError(field, f"the model is {ext_m * 1000:.3g} mm across, less than {MIN_EXTENT_M * 1000:g} mm; are the units right (units={units!r})?")
+        raise InputError(
+            field,
+            f"the model is {ext_m * 1000:.3g} mm across, less than {MIN_EXTENT_M * 1000:g} mm; are the units right (units={units!r})?",
+        )
     if np.sort(mesh.extents)[1] < 1e-6:
         raise InputError(field, "the mesh is degenerate: it is flat along two axes (a line)")
     if float(np.linalg.norm(mesh.vertices.mean(0))) > 2 * ext_m:
@@ -338,7 +341,14 @@ def load_model(
         if use_cache:
             _cache_store(digest, render, volume, resting)
     if render.error.get("max", 0) > 0:
-        log.info("%s: render mesh %d -> %d faces, error mean %.2f mm, max %.2f mm", name, render.error["faces_in"], render.error["faces_out"], render.error["mean"], render.error["max"])
+        log.info(
+            "%s: render mesh %d -> %d faces, error mean %.2f mm, max %.2f mm",
+            name,
+            render.error["faces_in"],
+            render.error["faces_out"],
+            render.error["mean"],
+            render.error["max"],
+        )
     return ObjectModel(name, mesh, render, volume, resting, symmetry, units_used, digest, source)
 
 

@@ -58,15 +58,17 @@ def make_observation(depth, camera: Camera, mask=None, field: str = "depth") -> 
             field,
             f"image is {d.shape[1]}x{d.shape[0]} (WxH) but the intrinsics are for {camera.width}x{camera.height}",
         )
-    bad = ~np.isfinite(d) | (d <= 0) | (d > MAX_DEPTH_M)
-    if np.any(d[np.isfinite(d)] < 0):
+    finite = np.isfinite(d)
+    if np.any(d[finite] < 0):
         raise InputError(field, "contains negative depths; depth must be in metres, >= 0 (0 = missing)")
-    d[bad] = 0.0
+    vals = d[finite & (d > 0)]
+    if vals.size and np.median(vals) > 10.0:
+        raise InputError(
+            field, f"median depth is {np.median(vals):.4g} m; is the depth in millimetres? pass metres (or the PNG's depth scale)"
+        )
+    d[~finite | (d <= 0) | (d > MAX_DEPTH_M)] = 0.0
     if not np.any(d > 0):
         raise InputError(field, "has no valid pixels (all zero, NaN or infinite)")
-    vals = d[d > 0]
-    if np.median(vals) > 10.0:
-        raise InputError(field, f"median depth is {np.median(vals):.4g} m; is the depth in millimetres? pass metres (or the PNG's depth scale)")
     m = None
     if mask is not None:
         m = np.asarray(mask)

@@ -31,10 +31,8 @@ import numpy as np
 from jax import lax
 
 # Patch sizes of the size classes. Class k rasterises meshlets whose triangles each cover at most
-# LADDER[k] pixel centres along u and along v. Larger triangles need a render mesh with smaller faces
-# (or a coarser image): see MAX_PATCH.
-LADDER = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128)
-MAX_PATCH = LADDER[-1]
+# LADDER[k] pixel centres along u and along v; the ladder reaches the largest image side allowed.
+LADDER = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096, 6144, 8192)
 Z_NEAR = 1e-2  # triangles with a vertex closer than this to the camera plane are not rendered (m)
 BIG_INT = np.int32(0x7F800000)  # the int32 bit pattern of float32 +inf
 MESHLET_STEP = 16  # meshlet counts are padded to multiples of this
@@ -227,15 +225,15 @@ def prepass(tris, poses, intr, *, size, closed):
 
 # Patch kernels exist for these sizes only; a class with a larger LADDER size is drawn as a grid of
 # TILE[k] x TILE[k] tiles per triangle (so at most len(KERNELS) programs are ever compiled).
-KERNELS = (1, 2, 3, 4, 6, 8)
+KERNELS = (1, 2, 3, 4, 6, 8, 16, 32)
 
 
 def tiling(k: int) -> tuple[int, int]:
     """(kernel patch size, tiles per axis) that draw LADDER class k."""
     K = LADDER[k]
-    if K in KERNELS:
+    if K <= 8:
         return K, 1
-    t = 6 if K % 6 == 0 and K <= 12 else 8
+    t = 6 if K == 12 else 8 if K <= 64 else 16 if K <= 256 else 32
     return t, -(-K // t)
 
 
@@ -251,8 +249,8 @@ def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, c
     Args:
       buf: (R, W) int32 float32-depth bit patterns (donated); R >= (B + 1) * h.
       tris: (M, 9, S) float32 meshlets; poses: (P, 4, 4) float32, P > every pose index.
-      intr: (4,) float32 (fx, fy, cx, cy); image: (2,) int32 (W, H); roi: (2,) int32 (h, w) with
-        h, w >= K.
+      intr: (4,) float32 (fx, fy, cx, cy); image: (2,) int32 (W, H); roi: (2,) int32 (h, w), at
+        least K rows (it holds the drawn pixels, so a class-K meshlet's ROI always has them).
       origins: (P, 2) int32 image (row, column) of each pose's ROI; every pixel the pose draws lies
         inside its ROI.
       items: (N,) int32 flat ids ``b * M + m``; ids >= P * M are padding.
@@ -262,9 +260,9 @@ def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, c
     Returns:
       The updated buffer.
     """
-    M, S = tris.shape[0], tris.shape[2]
+    M = tris.shape[0]
     P = poses.shape[0]
-    h, w = roi[0], roi[1]
+    h = roi[0]
     valid = items < P * M
     b = jnp.where(valid, items // M, 0)
     m = jnp.where(valid, items % M, 0)
@@ -324,9 +322,7 @@ def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, c
     row = slot * h + r.astype(jnp.int32)  # (N, S)
     index = jnp.stack([row, jnp.broadcast_to(c.astype(jnp.int32), row.shape)], -1)
     dnums = lax.ScatterDimensionNumbers(update_window_dims=(1, 2), inserted_window_dims=(), scatter_dims_to_operand_dims=(0, 1))
-    return lax.scatter_min(
-        buf, index.reshape(-1, 2), dint.reshape(-1, K, K), dnums, mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS
-    )
+    return lax.scatter_min(buf, index.reshape(-1, 2), dint.reshape(-1, K, K), dnums, mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
 
 
 @functools.partial(jax.jit, static_argnames=("rows", "width"))
@@ -352,6 +348,7 @@ def zbuffer_depth(buf, cols, *, n, roi):
 # Host side: ROI sizes and work lists.
 
 ROI_STEP = 8
+MIN_ROI = 8
 ITEM_CANDIDATES = 1 << 20  # pixel candidates per raster_items call (sets its chunk of items)
 
 

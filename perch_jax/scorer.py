@@ -26,7 +26,6 @@ import itertools
 import threading
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -65,7 +64,7 @@ class Placement:
     pose: tuple  # 16 floats, row-major
 
     @classmethod
-    def of(cls, model_id: str, pose) -> "Placement":
+    def of(cls, model_id: str, pose) -> Placement:
         p = np.asarray(pose, dtype=np.float64).reshape(-1)
         if p.size != 16 or not np.all(np.isfinite(p)):
             raise InputError("pose", "must be 16 finite numbers (a row-major 4x4 camera-from-model transform)")
@@ -119,7 +118,9 @@ class ScoreResult:
         dJ_r + alpha |dC|. Normalised: dJ_r / |dR|C|, dJ_o / |I n V|, alpha |dC| / |dR| and the
         residual / |I|, so that each term lies in [0, 1] whatever the object's size or distance.
         """
-        return edge_cost(self.counts, alpha=alpha, normalize=normalize, residual=self.residual if residual else None, n_observed=self.n_observed)
+        return edge_cost(
+            self.counts, alpha=alpha, normalize=normalize, residual=self.residual if residual else None, n_observed=self.n_observed
+        )
 
     def occludes(self, tolerance_px: int = 0) -> np.ndarray:
         """Candidates that would hide more than ``tolerance_px`` pixels of the parent (non-monotone)."""
@@ -358,7 +359,14 @@ class Scorer:
         U = obs_out
         bank = self._sdf_bank()
         for pl in parent:
-            inv = C.volume_mask(pts, valid, jnp.asarray(pl.matrix.astype(np.float32)), jnp.int32(self._dev[pl.model_id]["index"]), bank, jnp.float32(sc.delta))
+            inv = C.volume_mask(
+                pts,
+                valid,
+                jnp.asarray(pl.matrix.astype(np.float32)),
+                jnp.int32(self._dev[pl.model_id]["index"]),
+                bank,
+                jnp.float32(sc.delta),
+            )
             U = U & ~inv
         return jnp.pad(U, PAD), int(U.sum())
 

@@ -45,7 +45,7 @@ class Symmetry:
             object.__setattr__(self, "order", 1)
 
     @classmethod
-    def parse(cls, spec) -> "Symmetry":
+    def parse(cls, spec) -> Symmetry:
         """From a Symmetry, None, a dict, or a string: "none", "continuous[:x,y,z]", "discrete:n[:x,y,z]"."""
         if spec is None:
             return cls()
@@ -66,6 +66,8 @@ class Symmetry:
                 return cls("discrete", axis, order)
             axis = tuple(float(x) for x in parts[1].split(",")) if len(parts) > 1 else (0.0, 0.0, 1.0)
             return cls(kind, axis)
+        except InputError:
+            raise
         except ValueError as e:
             raise InputError("symmetry", f"cannot parse {spec!r}: {e}") from None
 
