@@ -71,6 +71,18 @@ def cmd_demo(args) -> int:
     return demo.main(args)
 
 
+def cmd_synth(args) -> int:
+    from perch_jax import synth
+
+    return synth.main(args)
+
+
+def cmd_eval(args) -> int:
+    from perch_jax import evaluate
+
+    return evaluate.main(args)
+
+
 def cmd_model(args) -> int:
     from perch_jax.models import load_model
 
@@ -109,6 +121,24 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="demo-out", help="output directory (default demo-out)")
     d.add_argument("--seed", type=int, default=0)
     d.set_defaults(fn=cmd_demo)
+
+    s = sub.add_parser("synth", help="write a synthetic tabletop benchmark in BOP format")
+    s.add_argument("--out", required=True, help="output dataset folder")
+    s.add_argument("--scenes", type=int, default=30)
+    s.add_argument("--objects", default="3-5", help="modelled objects per scene, N or MIN-MAX (default 3-5)")
+    s.add_argument("--clutter", default="0-3", help="unmodelled clutter objects per scene, N or MIN-MAX (default 0-3)")
+    s.add_argument("--noise", default="kinect", help="sensor noise: kinect, realsense or none")
+    s.add_argument("--models", default="auto", help="ycbv, demo, auto (ycbv when present) or a folder of meshes")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(fn=cmd_synth)
+
+    e = sub.add_parser("eval", help="score a BOP results CSV against a dataset's ground truth")
+    e.add_argument("--bop", required=True, help="BOP dataset folder")
+    e.add_argument("--results", required=True, help="results CSV (scene_id,im_id,obj_id,score,R,t,time)")
+    e.add_argument("--json", action="store_true", help="print one JSON line")
+    e.add_argument("--plots", help="write PNG plots (recall curves, observed vs estimated depth) here")
+    e.add_argument("--no-vsd", action="store_true", help="skip VSD (it renders every matched pose)")
+    e.set_defaults(fn=cmd_eval)
 
     m = sub.add_parser("model", help="load and preprocess a model; print its summary")
     m.add_argument("model", help="mesh file")

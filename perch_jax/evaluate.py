@@ -1,0 +1,195 @@
+"""``perch-jax eval --bop DIR --results CSV [--json] [--plots DIR]``: score estimates against BOP ground truth."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import sys
+
+import numpy as np
+
+from perch_jax import metrics as M
+from perch_jax.bop import BopDataset, read_results
+from perch_jax.errors import InputError
+
+MAX_POINTS = 2000  # model points per object for ADD / ADD-S / MSSD / MSPD (vertices, subsampled)
+
+
+def model_points(model, n=MAX_POINTS) -> np.ndarray:
+    v = np.asarray(model.mesh.vertices)
+    if len(v) > n:
+        v = v[np.random.default_rng(0).choice(len(v), n, replace=False)]
+    return v
+
+
+def evaluate(bop_dir, results_csv, *, vsd: bool = True, split: str = "test", progress=None) -> tuple[dict, list]:
+    """Match estimates to ground truth and compute every metric. Returns (summary, matches)."""
+    from perch_jax.render import render_full
+
+    say = progress or (lambda s: None)
+    ds = BopDataset(bop_dir, split)
+    ests = read_results(results_csv)
+    by_image: dict[tuple[int, int], list] = {}
+    for e in ests:
+        by_image.setdefault((e.scene_id, e.im_id), []).append(e)
+    known = set(ds.models_info())
+    unknown = sorted({e.obj_id for e in ests} - known)
+    if unknown:
+        raise InputError("results", f"estimates for object ids not in the dataset: {unknown}")
+    models, points, syms, diam = {}, {}, {}, {}
+
+    def model(oid):
+        if oid not in models:
+            models[oid] = ds.load_model(oid)
+            points[oid] = model_points(models[oid])
+            syms[oid] = models[oid].symmetry
+            diam[oid] = models[oid].diameter
+        return models[oid]
+
+    matches, times = [], {}
+    images = [(s, i) for s in ds.scene_ids() for i in ds.image_ids(s)]
+    for n, (s, i) in enumerate(images):
+        gts = ds.ground_truth(s, i)
+        es = by_image.get((s, i), [])
+        if es:
+            times[(s, i)] = max(e.time for e in es)
+        for g in gts:
+            model(g.obj_id)
+        T_ct = ds.table(s, i)
+        cam, _ = ds.camera(s, i)
+        depth = ds.depth(s, i) if vsd else None
+        for gi, ej in M.match_image(gts, es, points):
+            g = gts[gi]
+            if ej is None:
+                matches.append(M.Match(s, i, g.obj_id, g.visib_fract, False, {}))
+                continue
+            e = es[ej]
+            pts, sym = points[g.obj_id], syms[g.obj_id]
+            err = {
+                "add": M.add(pts, e.pose, g.pose),
+                "adds": M.adds(pts, e.pose, g.pose),
+                "mssd": M.mssd(pts, e.pose, g.pose, sym),
+                "mspd": M.mspd(pts, e.pose, g.pose, sym, cam.K),
+                "te": float(np.linalg.norm(e.pose[:3, 3] - g.pose[:3, 3])),
+            }
+            if T_ct is not None:
+                err["dt"], err["dyaw"] = M.table_errors(e.pose, g.pose, T_ct, sym)
+            if vsd:
+                ml = models[g.obj_id].render.meshlets
+                d = render_full(ml, np.stack([e.pose, g.pose]), cam)
+                err["vsd"] = M.vsd(depth, d[0], d[1], cam.K, diam[g.obj_id])
+            matches.append(M.Match(s, i, g.obj_id, g.visib_fract, True, err))
+        say(f"image {n + 1}/{len(images)} (scene {s}, im {i}): {len(gts)} objects, {len(es)} estimates")
+    summary = M.recall_tables(matches, diam, width=cam.width if images else 640)
+    summary["n_est"] = len(ests)
+    summary["n_images"] = len(images)
+    if times:
+        t = np.array([v for v in times.values() if v >= 0])
+        if t.size:
+            summary["time_per_image_s"] = {"mean": float(t.mean()), "median": float(np.median(t)), "max": float(t.max())}
+    return summary, matches
+
+
+def format_tables(summary: dict) -> str:
+    lines = [
+        f"ground-truth instances: {summary['n_gt']}   estimates: {summary.get('n_est', 0)}   matched: {summary.get('n_matched', 0)}",
+        f"ADD-S < 0.1 d recall: {summary.get('adds_recall', float('nan')):.3f}   ADD < 0.1 d: {summary.get('add_recall', float('nan')):.3f}",
+    ]
+    if summary.get("n_visib_lt_0.5"):
+        lines.append(
+            f"ADD-S recall on the {summary['n_visib_lt_0.5']} objects less than half visible: {summary['adds_recall_visib_lt_0.5']:.3f}"
+        )
+    if "ar" in summary:
+        lines.append(
+            f"BOP AR {summary['ar']:.3f}  (VSD {summary['ar_vsd']:.3f}, MSSD {summary['ar_mssd']:.3f}, MSPD {summary['ar_mspd']:.3f})"
+        )
+    elif "ar_mssd" in summary:
+        lines.append(f"BOP AR_MSSD {summary['ar_mssd']:.3f}, AR_MSPD {summary['ar_mspd']:.3f}")
+    if "time_per_image_s" in summary:
+        t = summary["time_per_image_s"]
+        lines.append(f"time per image: median {t['median']:.2f} s, mean {t['mean']:.2f} s, max {t['max']:.2f} s")
+    g = summary.get("grid")
+    if g:
+        cols = list(next(iter(g.values())))
+        lines.append("")
+        lines.append("recall: translation error < dt (rows) and yaw error < dtheta (columns), table frame (Fig. 3.5)")
+        lines.append("dt      " + " ".join(f"{c:>7s}" for c in cols))
+        for r, row in g.items():
+            lines.append(f"{r:7s} " + " ".join(f"{row[c]:7.3f}" for c in cols))
+    return "\n".join(lines)
+
+
+def plots(summary, matches, bop_dir, results_csv, out_dir) -> list[pathlib.Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from perch_jax.demo import depth_png
+    from perch_jax.render import render_full
+
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    # Recall against threshold.
+    adds = np.array([m.errors["adds"] if m.matched else np.inf for m in matches])
+    ds = BopDataset(bop_dir)
+    diam = np.array([ds.model_info(m.obj_id).diameter for m in matches])
+    th = np.linspace(0, 0.3, 61)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    ax[0].plot(th, [(adds < t * diam).mean() for t in th])
+    ax[0].axvline(0.1, ls="--", c="gray")
+    ax[0].set(xlabel="ADD-S threshold (fraction of diameter)", ylabel="recall", ylim=(0, 1.02), title="ADD-S")
+    for r, row in summary.get("grid", {}).items():
+        ax[1].plot(M.DYAW_GRID, list(row.values()), marker="o", label=f"dt < {r}")
+    ax[1].set(xlabel="yaw threshold (deg)", ylabel="recall", ylim=(0, 1.02), title="table-frame dt x dtheta")
+    ax[1].legend(fontsize=7)
+    fig.tight_layout()
+    p = out / "recall.png"
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    written.append(p)
+    # Per scene: observed depth beside the reconstruction from the estimates.
+    ests = read_results(results_csv)
+    for s in ds.scene_ids():
+        for i in ds.image_ids(s)[:1]:
+            cam, _ = ds.camera(s, i)
+            depth = ds.depth(s, i)
+            recon = np.full(depth.shape, np.inf)
+            for e in (e for e in ests if e.scene_id == s and e.im_id == i):
+                d = render_full(ds.load_model(e.obj_id).render.meshlets, e.pose[None], cam)[0]
+                recon = np.minimum(recon, np.where(d > 0, d, np.inf))
+            recon[~np.isfinite(recon)] = 0
+            v = depth[depth > 0]
+            lo, hi = (float(np.percentile(v, 1)), float(np.percentile(v, 99))) if v.size else (0, 1)
+            a, b = out / f"scene{s:06d}_observed.png", out / f"scene{s:06d}_estimate.png"
+            depth_png(depth, a, lo, hi)
+            depth_png(recon, b, lo, hi)
+            from PIL import Image
+
+            ia, ib = Image.open(a), Image.open(b)
+            both = Image.new("RGB", (ia.width * 2 + 8, ia.height))
+            both.paste(ia, (0, 0))
+            both.paste(ib, (ia.width + 8, 0))
+            pp = out / f"scene{s:06d}.png"
+            both.save(pp)
+            a.unlink()
+            b.unlink()
+            written.append(pp)
+    return written
+
+
+def main(args) -> int:
+    say = (lambda s: print(s, file=sys.stderr, flush=True)) if args.verbose else None
+    summary, matches = evaluate(args.bop, args.results, vsd=not args.no_vsd, progress=say)
+    if args.plots:
+        written = plots(summary, matches, args.bop, args.results, args.plots)
+        summary["plots"] = [str(p) for p in written]
+    if args.json:
+        print(json.dumps(summary, default=lambda x: None if isinstance(x, float) and math.isnan(x) else x))
+    else:
+        print(format_tables(summary))
+        if args.plots:
+            print(f"plots: {len(summary['plots'])} files in {args.plots}")
+    return 0

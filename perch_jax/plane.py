@@ -1,0 +1,244 @@
+"""PERCH setup (thesis Sec. 3.6.2): find the table, align to it, keep what stands on it.
+
+:func:`estimate_table` fits the support plane to a depth frame by RANSAC and least-squares
+refinement, and returns the gravity-aligned table frame (camera-from-table, +z up). To hold on real
+frames it samples only valid pixels (holes are missing data), scores plane hypotheses with a
+depth-dependent inlier band (depth noise grows with z^2), accepts only planes whose normal lies
+within ``max_tilt`` of the expected "up" (so walls and cupboard sides beside the table are not
+tables), and keeps the connected table surface (so a floor or shelf at another height is not
+merged in).
+
+:func:`preprocess` then removes the plane, points below it, points above ``max_height``, points
+outside the table's footprint (walls beside the table stand outside it) and outside an optional
+mask or workspace box, and returns the object points with the x-y search region they span.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import ConvexHull, Delaunay
+
+from perch_jax.errors import InputError
+from perch_jax.observation import Observation
+
+
+def depth_sigma(z):
+    """Axial noise (m) of a structured-light sensor at depth z (Nguyen et al. 2012, Kinect)."""
+    z = np.asarray(z, float)
+    return 0.0012 + 0.0019 * (z - 0.4) ** 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    """The support plane in the camera frame.
+
+    Attributes:
+      normal: (3,) unit normal, pointing up (to the camera's side).
+      offset: d with normal . p + d = 0 on the plane (so normal . p + d is the height of p).
+      camera_from_table: (4, 4) table frame: origin on the plane below the inliers' centroid, +z up,
+        +x along the camera's x axis projected on the plane.
+      inliers: (H, W) bool pixels of the table surface.
+      footprint: (k, 2) table-frame x-y polygon (convex hull) of the table surface.
+      rms: RMS distance of the inliers to the plane (m).
+    """
+
+    normal: np.ndarray
+    offset: float
+    camera_from_table: np.ndarray
+    inliers: np.ndarray
+    footprint: np.ndarray
+    rms: float
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """Signed height above the plane of (..., 3) camera-frame points."""
+        return points @ self.normal + self.offset
+
+    def to_table(self, points: np.ndarray) -> np.ndarray:
+        """(..., 3) camera-frame points -> table frame."""
+        T = np.linalg.inv(self.camera_from_table)
+        return points @ T[:3, :3].T + T[:3, 3]
+
+
+def _fit(pts: np.ndarray):
+    c = pts.mean(0)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    n = vt[2]
+    return n, -float(n @ c)
+
+
+def estimate_table(
+    obs: Observation,
+    up_hint=(0.0, -1.0, 0.0),
+    max_tilt_deg: float = 65.0,
+    iterations: int = 400,
+    sample: int = 30000,
+    seed: int = 0,
+) -> Table:
+    """RANSAC support plane of a depth observation (see the module docstring).
+
+    Args:
+      obs: the observation (its mask, if any, limits where the table is looked for).
+      up_hint: approximate "up" in the camera frame; (0, -1, 0) is image-up for a camera that is
+        not rolled by more than ``max_tilt_deg``.
+      max_tilt_deg: planes whose normal is further than this from ``up_hint`` are not tables.
+    """
+    cam = obs.camera
+    valid = obs.valid
+    if valid.sum() < 100:
+        raise InputError("depth", "too few valid pixels to find a support plane")
+    P = cam.backproject(obs.depth)
+    idx = np.flatnonzero(valid.reshape(-1))
+    rng = np.random.default_rng(seed)
+    pick = idx if len(idx) <= sample else rng.choice(idx, sample, replace=False)
+    pts = P.reshape(-1, 3)[pick]
+    band = np.maximum(3 * depth_sigma(pts[:, 2]), 0.004)
+    up = np.asarray(up_hint, float)
+    up /= np.linalg.norm(up)
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+    best, best_score = None, -1
+    tri = rng.integers(0, len(pts), (iterations, 3))
+    for a, b, c in tri:
+        n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
+        nn = np.linalg.norm(n)
+        if nn < 1e-9:
+            continue
+        n /= nn
+        if n @ up < 0:
+            n = -n
+        if n @ up < cos_tilt:
+            continue
+        d = -float(n @ pts[a])
+        dist = np.abs(pts @ n + d)
+        score = int((dist < band).sum())
+        if score > best_score:
+            best, best_score = (n, d), score
+    if best is None or best_score < 50:
+        raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
+    n, d = best
+    # Refine on all pixels: least squares on inliers, twice, with the depth-dependent band.
+    allp = P.reshape(-1, 3)
+    vflat = valid.reshape(-1)
+    for _ in range(3):
+        dist = np.abs(allp @ n + d)
+        inl = vflat & (dist < np.maximum(3 * depth_sigma(allp[:, 2]), 0.003))
+        n2, d2 = _fit(allp[inl])
+        if n2 @ up < 0:
+            n2, d2 = -n2, -d2
+        n, d = n2, d2
+    inl = inl.reshape(valid.shape)
+    # Keep the largest connected surface: a floor or another shelf at the same tilt is not the table.
+    lab, k = ndimage.label(ndimage.binary_closing(inl, iterations=2))
+    if k > 1:
+        sizes = ndimage.sum(inl, lab, range(1, k + 1))
+        inl = inl & (lab == 1 + int(np.argmax(sizes)))
+        n, d = _fit(allp[inl.reshape(-1)])
+        if n @ up < 0:
+            n, d = -n, -d
+    if n @ np.zeros(3) + d < 0:  # the camera must be above the table
+        raise InputError("depth", "the fitted plane is above the camera; is up_hint right?")
+    q = allp[inl.reshape(-1)]
+    rms = float(np.sqrt(np.mean((q @ n + d) ** 2)))
+    # Table frame: z = n; x = camera x projected on the plane; origin below the inliers' centroid.
+    x = np.array([1.0, 0, 0]) - n[0] * n
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([0, 1.0, 0]) - n[1] * n
+    x /= np.linalg.norm(x)
+    y = np.cross(n, x)
+    c = q.mean(0)
+    origin = c - (c @ n + d) * n
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, n], 1)
+    T[:3, 3] = origin
+    table = Table(n, d, T, inl, np.zeros((0, 2)), rms)
+    xy = table.to_table(q)[:, :2]
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+    except Exception:
+        hull = np.array([xy.min(0), [xy[:, 0].max(), xy[:, 1].min()], xy.max(0), [xy[:, 0].min(), xy[:, 1].max()]])
+    return dataclasses.replace(table, footprint=hull)
+
+
+@dataclasses.dataclass(frozen=True)
+class Preprocessed:
+    """The observation reduced to the objects on the table.
+
+    Attributes:
+      observation: depth with every non-object pixel missing.
+      table: the support plane.
+      objects: (H, W) bool pixels kept.
+      region: (x_min, x_max, y_min, y_max) table-frame search region of the object points (m).
+      heights: (H, W) float32 height above the table (0 where not kept).
+    """
+
+    observation: Observation
+    table: Table
+    objects: np.ndarray
+    region: tuple[float, float, float, float]
+    heights: np.ndarray
+
+
+def preprocess(
+    obs: Observation,
+    table: Table | None = None,
+    *,
+    mask=None,
+    bounds=None,
+    min_height: float | None = None,
+    max_height: float = 0.5,
+    margin: float = 0.02,
+    footprint_margin: float = 0.01,
+    min_points: int = 20,
+) -> Preprocessed:
+    """Remove the table and everything that is not on it (see the module docstring).
+
+    Args:
+      obs: the observation; table: its support plane (estimated when None).
+      mask: optional (H, W) bool image workspace; bounds: optional table-frame box
+        (x_min, x_max, y_min, y_max).
+      min_height: keep points at least this high (default: 3 sigma of the depth noise, >= 4 mm).
+      max_height: drop points higher than this above the table (m).
+      margin: grow the search region by this much around the object points (m).
+      footprint_margin: keep points up to this far outside the table's footprint (m).
+    """
+    table = table or estimate_table(obs)
+    cam = obs.camera
+    P = cam.backproject(obs.depth)
+    valid = obs.valid.copy()
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        if m.shape != valid.shape:
+            raise InputError("mask", f"mask is {m.shape[1]}x{m.shape[0]} but the depth is {valid.shape[1]}x{valid.shape[0]}")
+        valid &= m
+    h = table.height(P)
+    lo = np.maximum(3 * depth_sigma(P[..., 2]), 0.004) if min_height is None else min_height
+    keep = valid & (h > lo) & (h < max_height) & ~table.inliers
+    Q = table.to_table(P)
+    if len(table.footprint) >= 3:
+        poly = table.footprint
+        c = poly.mean(0)
+        grown = c + (poly - c) * (1 + footprint_margin / max(np.linalg.norm(poly - c, axis=1).min(), 1e-6))
+        inside = Delaunay(grown).find_simplex(Q[..., :2].reshape(-1, 2)) >= 0
+        keep &= inside.reshape(keep.shape)
+    if bounds is not None:
+        b = np.asarray(bounds, float)
+        if b.shape != (4,) or not (b[0] < b[1] and b[2] < b[3]):
+            raise InputError("bounds", "expected (x_min, x_max, y_min, y_max) with min < max")
+        keep &= (Q[..., 0] >= b[0]) & (Q[..., 0] <= b[1]) & (Q[..., 1] >= b[2]) & (Q[..., 1] <= b[3])
+    # Isolated pixels (flying points at depth edges) are noise, not objects.
+    keep = ndimage.binary_opening(keep, structure=np.ones((2, 2)))
+    if keep.sum() < min_points:
+        raise InputError("depth", f"only {int(keep.sum())} points stand on the table; nothing to estimate")
+    xy = Q[keep][:, :2]
+    region = (
+        float(xy[:, 0].min() - margin),
+        float(xy[:, 0].max() + margin),
+        float(xy[:, 1].min() - margin),
+        float(xy[:, 1].max() + margin),
+    )
+    depth = np.where(keep, obs.depth, 0).astype(np.float32)
+    out = Observation(depth, cam, None)
+    return Preprocessed(out, table, keep, region, np.where(keep, h, 0).astype(np.float32))

@@ -1,0 +1,14 @@
+"""Generic heuristic search, independent of perception.
+
+A*, weighted A* without re-expansions, the original shared MHA*, and Improved MHA* (MHA*++,
+Focal-MHA*, Unconstrained-MHA*), all with lazy edge evaluation, anytime incumbents, limits,
+deterministic tie-breaking and statistics. A problem provides ``start``, ``is_goal(s)``,
+``successors(s) -> Successors`` (a batch of children with edge costs) and, for lazy edges,
+``evaluate(parent, child) -> cost``.
+"""
+
+from perch_jax.search.astar import astar
+from perch_jax.search.core import INF, Limits, Result, Stats, Successors
+from perch_jax.search.mha import VARIANTS, improved_mha_star, mha_star
+
+__all__ = ["astar", "mha_star", "improved_mha_star", "Successors", "Limits", "Result", "Stats", "INF", "VARIANTS"]
