@@ -489,7 +489,7 @@ def render_full(meshlets: Meshlets, poses: np.ndarray, camera) -> np.ndarray:
     return out
 
 
-BATCH_BUCKETS = (16, 64, 256, 1024)
+BATCH_BUCKETS = (16, 64, 256, 512)
 MAX_BATCH = BATCH_BUCKETS[-1]
 
 
