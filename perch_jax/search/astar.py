@@ -49,9 +49,8 @@ def astar(problem, h=None, *, w: float = 1.0, limits: Limits | None = None, call
             stats.reinserted += 1
             open_.push(s, key(s))
             continue
-        if problem.is_goal(s):
+        if problem.is_goal(s):  # goals are settled and offered, never closed: a cheaper path may come
             inc.offer(G, s)
-            closed.add(s)
             continue
         closed.add(s)
         G.count_expansion(s, stats)
@@ -61,6 +60,8 @@ def astar(problem, h=None, *, w: float = 1.0, limits: Limits | None = None, call
             if c == INF:
                 continue
             if G.relax(s, child, c, lz):
+                if not lz and problem.is_goal(child):
+                    inc.offer(G, child)
                 if child in closed:
                     if w > 1:
                         continue  # no re-expansions

@@ -111,6 +111,7 @@ class Graph:
         self.problem = problem
         self.g: dict = {problem.start: 0.0}
         self.bp: dict = {problem.start: None}
+        self.ec: dict = {problem.start: 0.0}  # true cost of the edge (bp[s], s)
         self.pending: dict = {}  # state -> heap of (estimated g, tie, parent)
         self.expansions: dict = {}
         self.tie = itertools.count()
@@ -134,6 +135,7 @@ class Graph:
         elif new < self.g.get(child, INF):
             self.g[child] = new
             self.bp[child] = parent
+            self.ec[child] = float(cost)
             p = self.pending.get(child)
             if p:
                 self.pending[child] = [e for e in p if e[0] < new]
@@ -151,6 +153,7 @@ class Graph:
             if g < self.g.get(s, INF):
                 self.g[s] = g
                 self.bp[s] = parent
+                self.ec[s] = cost
 
     def path(self, s) -> list:
         out = []
@@ -225,26 +228,34 @@ class Clock:
 
 
 class Incumbent:
-    """The best goal found so far (true cost), reported through an optional callback."""
+    """The best goal path found so far, its true cost, reported through an optional callback.
+
+    The path is frozen when offered: later improvements of its ancestors' g do not change it
+    (they reach the goal again through relaxation and are offered then).
+    """
 
     def __init__(self, callback: Callable[[float, list], Any] | None, clock: Clock, stats: Stats):
-        self.state, self.cost = None, INF
+        self.state, self.cost, self.path = None, INF, []
         self.callback, self.clock, self.stats = callback, clock, stats
 
     def offer(self, graph: Graph, s) -> None:
-        g = graph.g.get(s, INF)
-        if not graph.is_settled(s) or g >= self.cost:
+        if not graph.is_settled(s) or graph.g.get(s, INF) >= self.cost:
             return
-        self.state, self.cost = s, g
-        self.stats.incumbents.append((round(self.clock.elapsed(), 4), g))
+        path = graph.path(s)
+        cost = sum(graph.ec[x] for x in path[1:])  # the path's own edges (<= g(s))
+        if cost >= self.cost:
+            return
+        self.state, self.cost, self.path = s, cost, path
+        self.stats.incumbents.append((round(self.clock.elapsed(), 4), cost))
         if self.callback is not None:
-            self.callback(g, graph.path(s))
+            self.callback(cost, path)
 
 
 def finish(status, graph, inc, stats, clock, bound, lower) -> Result:
     stats.seconds = clock.elapsed()
+    lower = min(lower, inc.cost)  # the optimum may be the incumbent itself
     if inc.state is None:
         return Result("no_solution" if status == "solved" else status, [], INF, INF, lower, stats)
     if status != "solved":
         bound = inc.cost / lower if lower > 0 else (1.0 if inc.cost == 0 else INF)
-    return Result(status, graph.path(inc.state), inc.cost, bound, lower, stats)
+    return Result(status, inc.path, inc.cost, bound, lower, stats)

@@ -27,7 +27,7 @@ from perch_jax.search.core import INF, Clock, Graph, Incumbent, Limits, Queue, R
 VARIANTS = ("plus", "focal", "unconstrained")
 
 
-def _expand_children(problem, G, stats, s):
+def _expand_children(problem, G, stats, s, inc):
     succ = problem.successors(s)
     out = []
     for child, c, lz in zip(succ.states, succ.costs, succ.lazy_flags()):
@@ -35,6 +35,8 @@ def _expand_children(problem, G, stats, s):
         if c == INF:
             continue
         if G.relax(s, child, c, lz):
+            if not lz and problem.is_goal(child):
+                inc.offer(G, child)
             out.append(child)
     return out
 
@@ -71,13 +73,11 @@ def mha_star(problem, h, hs, *, w1: float = 1.0, w2: float = 1.0, limits: Limits
             return True
         for q in opens:
             q.remove(s)
-        if problem.is_goal(s):
+        if problem.is_goal(s):  # goals are settled and offered, never closed: a cheaper path may come
             inc.offer(G, s)
-            closed_anchor.add(s)
-            closed_inad.add(s)
             return True
         G.count_expansion(s, stats)
-        for child in _expand_children(problem, G, stats, s):
+        for child in _expand_children(problem, G, stats, s, inc):
             _insert(child)
         (closed_anchor if i == 0 else closed_inad).add(s)
         return True
@@ -215,13 +215,11 @@ def improved_mha_star(
         open_.remove(s)
         if anchor:
             max_closed_priority = max(max_closed_priority, priority(s)[0])
-        if problem.is_goal(s):
+        if problem.is_goal(s):  # goals are settled and offered, never closed: a cheaper path may come
             inc.offer(G, s)
-            closed_a.add(s)
-            closed_u.add(s)
             return
         G.count_expansion(s, stats)
-        for child in _expand_children(problem, G, stats, s):
+        for child in _expand_children(problem, G, stats, s, inc):
             insert(child)
         (closed_a if anchor else closed_u).add(s)
 
