@@ -80,7 +80,7 @@ ALGOS = {
     "mha++": lambda P, h0, hs, w: improved_mha_star(P, h0, hs, w=w, variant="plus"),
     "focal": lambda P, h0, hs, w: improved_mha_star(P, h0, hs, w=w, variant="focal"),
     "unconstrained": lambda P, h0, hs, w: improved_mha_star(P, h0, hs, w=w, variant="unconstrained"),
-    "focal-calibrated": lambda P, h0, hs, w: improved_mha_star(P, h0, hs, w=w, variant="focal", calibrated=True),
+    "focal-calibrated": lambda P, h0, hs, w: improved_mha_star(P, h0, hs, w=w, variant="focal", rank="calibrated"),
 }
 
 

@@ -21,7 +21,9 @@ def astar(problem, h=None, *, w: float = 1.0, limits: Limits | None = None, call
     """
     if w < 1:
         raise ValueError("w must be >= 1")
-    h = h or (lambda s: 0.0)
+    from perch_jax.search.mha import memoize
+
+    h = memoize(h or (lambda s: 0.0))
     stats, clock = Stats(), Clock(limits)
     G = Graph(problem)
     inc = Incumbent(callback, clock, stats)

@@ -13,8 +13,9 @@ Both take one consistent heuristic ``h`` (the anchor) and any number of arbitrar
   ``"focal"`` (Focal-MHA*): priority g + h (an A* anchor); P-SET: g + h <= w * OPEN's min priority.
   ``"unconstrained"``: priority g + w h; P-SET: all of OPEN.
 
-  Heuristics rank greedily by h_i (uncalibrated: they need not estimate costs) unless
-  ``calibrated=True``, when they rank by g + w h_i. Cost <= w OPT for every variant.
+  Heuristics rank greedily by h_i (``rank="greedy"``: uncalibrated, they need not estimate costs),
+  by g + w h_i (``"calibrated"``) or by g + h_i (``"additive"``, for heuristics already inflated).
+  Cost <= w OPT for every variant.
 """
 
 from __future__ import annotations
@@ -25,6 +26,20 @@ import itertools
 from perch_jax.search.core import INF, Clock, Graph, Incumbent, Limits, Queue, Result, Stats, finish
 
 VARIANTS = ("plus", "focal", "unconstrained")
+RANKS = ("greedy", "calibrated", "additive")
+
+
+def memoize(f):
+    """Cache a (deterministic) heuristic per state: keys are recomputed often."""
+    cache: dict = {}
+
+    def g(s):
+        v = cache.get(s)
+        if v is None:
+            v = cache[s] = f(s)
+        return v
+
+    return g
 
 
 def _expand_children(problem, G, stats, s, inc):
@@ -45,7 +60,7 @@ def mha_star(problem, h, hs, *, w1: float = 1.0, w2: float = 1.0, limits: Limits
     """Shared MHA* (Alg. 7). Cost <= w1 * w2 * OPT."""
     if w1 < 1 or w2 < 1:
         raise ValueError("w1 and w2 must be >= 1")
-    heur = [h or (lambda s: 0.0)] + list(hs)
+    heur = [memoize(h or (lambda s: 0.0))] + [memoize(x) for x in hs]
     n = len(heur) - 1
     stats, clock = Stats(), Clock(limits)
     G = Graph(problem)
@@ -127,17 +142,19 @@ def improved_mha_star(
     *,
     w: float = 1.0,
     variant: str = "focal",
-    calibrated: bool = False,
+    rank: str = "greedy",
     limits: Limits | None = None,
     callback=None,
 ) -> Result:
     """Improved MHA* (Alg. 8) in one of VARIANTS. Cost <= w * OPT."""
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {VARIANTS}")
+    if rank not in RANKS:
+        raise ValueError(f"rank must be one of {RANKS}")
     if w < 1:
         raise ValueError("w must be >= 1")
-    h = h or (lambda s: 0.0)
-    hs = list(hs)
+    h = memoize(h or (lambda s: 0.0))
+    hs = [memoize(x) for x in hs]
     stats, clock = Stats(), Clock(limits)
     G = Graph(problem)
     inc = Incumbent(callback, clock, stats)
@@ -151,8 +168,10 @@ def improved_mha_star(
     def member_value(s):  # the P-SET test compares this with the current bound
         return G.g_of(s) + h(s)
 
-    def rank(s, i):
-        return (G.g_of(s) + w * hs[i](s), 0.0) if calibrated else (hs[i](s), G.g_of(s))
+    rank_w = {"greedy": None, "calibrated": w, "additive": 1.0}[rank]
+
+    def rank_of(s, i):
+        return (hs[i](s), G.g_of(s)) if rank_w is None else (G.g_of(s) + rank_w * hs[i](s), 0.0)
 
     open_ = Queue()
     closed_a, closed_u = set(), set()
@@ -179,7 +198,7 @@ def improved_mha_star(
             _, _, s, g = heapq.heappop(waiting)
             if s in open_ and s not in closed_u and G.g_of(s) == g:
                 for i in range(len(hs)):
-                    heapq.heappush(ranked[i], (rank(s, i), next(tick), s, g))
+                    heapq.heappush(ranked[i], (rank_of(s, i), next(tick), s, g))
 
     def insert(s):
         if s in closed_a:

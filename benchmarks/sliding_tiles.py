@@ -1,0 +1,66 @@
+"""Thesis Fig. 8.5 on sliding-tile puzzles: out-of-scale inadmissible heuristics hurt original MHA*, not MHA*++.
+
+    python benchmarks/sliding_tiles.py [--n 5] [--instances 30] [--w 10] [--time 10] [--scales 1,5,10,100] [--json]
+
+For every instance and every scale factor, the 8 database heuristics (perch_jax.search.tiles) are
+multiplied by the factor; original MHA* (w2 = min(2, sqrt(w)), w1 = w / w2, heuristics built
+with w1) and MHA*++ (heuristics built with w, ranked by g + h as in the thesis) get the same time
+limit; the table counts instances solved within it. MHA*++ runs with greedy ranking (h_i alone,
+invariant to the heuristics' scale) and with the thesis's g + h ranking. Weighted A* with the
+anchor heuristic alone is the reference that original MHA* degrades towards.
+"""
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+
+from perch_jax.search import Limits, astar, improved_mha_star, mha_star
+from perch_jax.search.tiles import inadmissible_heuristics, random_instance
+
+
+def main():
+    p = argparse.ArgumentParser()
+    p.add_argument("--n", type=int, default=5)
+    p.add_argument("--instances", type=int, default=30)
+    p.add_argument("--w", type=float, default=10.0)
+    p.add_argument("--time", type=float, default=10.0)
+    p.add_argument("--scales", default="1,5,10,100")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args()
+    scales = [float(x) for x in a.scales.split(",")]
+    w2 = min(2.0, math.sqrt(a.w))
+    w1 = a.w / w2
+    solved = {("wastar", 1.0): 0}
+    solved.update({(alg, s): 0 for s in scales for alg in ("mha", "mha++", "mha++ g+h")})
+    t0 = time.time()
+    for k in range(a.instances):
+        rng = np.random.default_rng(a.seed * 1000 + k)
+        P = random_instance(a.n, rng)
+        lim = Limits(time=a.time)
+        r = astar(P, P.h, w=a.w, limits=lim)
+        solved[("wastar", 1.0)] += r.solved
+        for s in scales:
+            # Original MHA*: its key g + w1 * h_i should be g + scale * (w1 h0(s, tc) + k(tc)).
+            hs1 = [lambda x, f=f: f(x) / w1 for f in inadmissible_heuristics(P, np.random.default_rng(k), w=w1, scale=s)]
+            hsw = inadmissible_heuristics(P, np.random.default_rng(k), w=a.w, scale=s)
+            solved[("mha", s)] += mha_star(P, P.h, hs1, w1=w1, w2=w2, limits=lim).solved
+            solved[("mha++", s)] += improved_mha_star(P, P.h, hsw, w=a.w, variant="plus", rank="greedy", limits=lim).solved
+            solved[("mha++ g+h", s)] += improved_mha_star(P, P.h, hsw, w=a.w, variant="plus", rank="additive", limits=lim).solved
+        print(f"instance {k + 1}/{a.instances}: {time.time() - t0:.0f} s", flush=True)
+    rows = {f"x{s:g}": {k: solved[(k, s)] for k in ("mha", "mha++", "mha++ g+h")} for s in scales}
+    out = {"n": a.n, "instances": a.instances, "w": a.w, "time_limit_s": a.time, "wastar": solved[("wastar", 1.0)], "solved": rows}
+    if a.json:
+        print(json.dumps(out))
+    else:
+        print(f"{a.n}x{a.n} puzzles, {a.instances} instances, w = {a.w}, {a.time} s each; weighted A*: {out['wastar']} solved")
+        print("scale   original MHA*   MHA*++ (greedy rank)   MHA*++ (g + h rank)")
+        for s, r in rows.items():
+            print(f"{s:6s} {r['mha']:14d} {r['mha++']:22d} {r['mha++ g+h']:21d}")
+
+
+if __name__ == "__main__":
+    main()
