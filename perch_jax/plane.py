@@ -70,35 +70,8 @@ def _fit(pts: np.ndarray):
     return n, -float(n @ c)
 
 
-def estimate_table(
-    obs: Observation,
-    up_hint=(0.0, -1.0, 0.0),
-    max_tilt_deg: float = 65.0,
-    iterations: int = 400,
-    sample: int = 30000,
-    seed: int = 0,
-) -> Table:
-    """RANSAC support plane of a depth observation (see the module docstring).
-
-    Args:
-      obs: the observation (its mask, if any, limits where the table is looked for).
-      up_hint: approximate "up" in the camera frame; (0, -1, 0) is image-up for a camera that is
-        not rolled by more than ``max_tilt_deg``.
-      max_tilt_deg: planes whose normal is further than this from ``up_hint`` are not tables.
-    """
-    cam = obs.camera
-    valid = obs.valid
-    if valid.sum() < 100:
-        raise InputError("depth", "too few valid pixels to find a support plane")
-    P = cam.backproject(obs.depth)
-    idx = np.flatnonzero(valid.reshape(-1))
-    rng = np.random.default_rng(seed)
-    pick = idx if len(idx) <= sample else rng.choice(idx, sample, replace=False)
-    pts = P.reshape(-1, 3)[pick]
-    band = np.maximum(3 * depth_sigma(pts[:, 2]), 0.004)
-    up = np.asarray(up_hint, float)
-    up /= np.linalg.norm(up)
-    cos_tilt = math.cos(math.radians(max_tilt_deg))
+def _ransac(pts, band, up, cos_tilt, iterations, rng):
+    """Best up-facing plane (n, d, inlier count) of points by RANSAC, or None."""
     best, best_score = None, -1
     tri = rng.integers(0, len(pts), (iterations, 3))
     for a, b, c in tri:
@@ -112,25 +85,24 @@ def estimate_table(
         if n @ up < cos_tilt:
             continue
         d = -float(n @ pts[a])
-        dist = np.abs(pts @ n + d)
-        score = int((dist < band).sum())
+        score = int((np.abs(pts @ n + d) < band).sum())
         if score > best_score:
             best, best_score = (n, d), score
-    if best is None or best_score < 50:
-        raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
-    n, d = best
-    # Refine on all pixels: least squares on inliers, twice, with the depth-dependent band.
-    allp = P.reshape(-1, 3)
-    vflat = valid.reshape(-1)
+    return None if best is None else (*best, best_score)
+
+
+def _refine(allp, vflat, n, d, up, shape):
+    """Least-squares refinement on the plane's inliers and its largest connected surface."""
     for _ in range(3):
         dist = np.abs(allp @ n + d)
         inl = vflat & (dist < np.maximum(3 * depth_sigma(allp[:, 2]), 0.003))
+        if inl.sum() < 3:
+            return None
         n2, d2 = _fit(allp[inl])
         if n2 @ up < 0:
             n2, d2 = -n2, -d2
         n, d = n2, d2
-    inl = inl.reshape(valid.shape)
-    # Keep the largest connected surface: a floor or another shelf at the same tilt is not the table.
+    inl = inl.reshape(shape)
     lab, k = ndimage.label(ndimage.binary_closing(inl, iterations=2))
     if k > 1:
         sizes = ndimage.sum(inl, lab, range(1, k + 1))
@@ -138,8 +110,84 @@ def estimate_table(
         n, d = _fit(allp[inl.reshape(-1)])
         if n @ up < 0:
             n, d = -n, -d
-    if n @ np.zeros(3) + d < 0:  # the camera must be above the table
-        raise InputError("depth", "the fitted plane is above the camera; is up_hint right?")
+    return n, d, inl
+
+
+def estimate_table(
+    obs: Observation,
+    up_hint=(0.0, -1.0, 0.0),
+    max_tilt_deg: float = 65.0,
+    iterations: int = 400,
+    sample: int = 30000,
+    max_planes: int = 3,
+    seed: int = 0,
+) -> Table:
+    """RANSAC support plane of a depth observation (see the module docstring).
+
+    Up to ``max_planes`` up-facing planes are extracted one after the other (each removing its
+    inliers); the table is the lowest of those with points standing on them (1-30 cm above, over
+    the plane's surface) -- not simply the largest plane: a floor can be larger than a table top,
+    and the top of a large box near the camera can hold as many points as a half-hidden table.
+
+    Args:
+      obs: the observation (its mask, if any, limits where the table is looked for).
+      up_hint: approximate "up" in the camera frame; (0, -1, 0) is image-up for a camera that is
+        not rolled by more than ``max_tilt_deg``.
+      max_tilt_deg: planes whose normal is further than this from ``up_hint`` are not tables.
+    """
+    cam = obs.camera
+    valid = obs.valid
+    if valid.sum() < 100:
+        raise InputError("depth", "too few valid pixels to find a support plane")
+    P = cam.backproject(obs.depth)
+    allp = P.reshape(-1, 3)
+    vflat = valid.reshape(-1)
+    idx = np.flatnonzero(vflat)
+    rng = np.random.default_rng(seed)
+    pick = idx if len(idx) <= sample else rng.choice(idx, sample, replace=False)
+    pts = allp[pick]
+    band = np.maximum(3 * depth_sigma(pts[:, 2]), 0.004)
+    up = np.asarray(up_hint, float)
+    up /= np.linalg.norm(up)
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+    candidates = []
+    remaining = np.ones(len(pts), bool)
+    walls = None
+    for _ in range(max_planes):
+        if remaining.sum() < 50:
+            break
+        found = _ransac(pts[remaining], band[remaining], up, cos_tilt, iterations, rng)
+        if found is None or found[2] < max(50, 0.03 * len(pts)):
+            break
+        n, d, _ = found
+        ref = _refine(allp, vflat, n, d, up, valid.shape)
+        if ref is None:
+            break
+        n, d, inl = ref
+        remaining &= np.abs(pts @ n + d) >= band
+        if n @ np.zeros(3) + d <= 0:  # the camera must be above a table
+            continue
+        if walls is None:  # walls beside the table stand on the floor: they are no support
+            walls = _walls(P, valid & ~inl, n, 0.4).reshape(-1)
+        # support: points standing on it, over its surface (x-y within its inliers' bounding box)
+        h = allp @ n + d
+        stand = vflat & ~walls & (h > 0.01) & (h < 0.3)
+        x_ax = np.array([1.0, 0, 0]) - n[0] * n
+        x_ax /= max(np.linalg.norm(x_ax), 1e-9)
+        y_ax = np.cross(n, x_ax)
+        q = allp[inl.reshape(-1)]
+        u, v = q @ x_ax, q @ y_ax
+        su, sv = allp @ x_ax, allp @ y_ax
+        stand &= (su >= u.min()) & (su <= u.max()) & (sv >= v.min()) & (sv <= v.max())
+        candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl))
+    if not candidates:
+        raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
+    # The table is the lowest surface things stand on: among the planes with at least a quarter of
+    # the best support, the one furthest below the camera (a box top can rival a half-hidden
+    # table; a floor has nothing standing on it in view).
+    top = max(c[0] for c in candidates)
+    supported = [c for c in candidates if c[0] >= 0.25 * top]
+    _, _, n, d, inl = max(supported, key=lambda c: c[3])
     q = allp[inl.reshape(-1)]
     rms = float(np.sqrt(np.mean((q @ n + d) ** 2)))
     # Table frame: z = n; x = camera x projected on the plane; origin below the inliers' centroid.
@@ -160,6 +208,53 @@ def estimate_table(
     except Exception:
         hull = np.array([xy.min(0), [xy[:, 0].max(), xy[:, 1].min()], xy.max(0), [xy[:, 0].min(), xy[:, 1].max()]])
     return dataclasses.replace(table, footprint=hull)
+
+
+def _walls(P: np.ndarray, keep: np.ndarray, up: np.ndarray, min_extent: float, rounds: int = 5, seed: int = 0) -> np.ndarray:
+    """(H, W) bool points on large vertical planes (walls, cupboard sides) among ``keep``.
+
+    Vertical (normal within 15 degrees of horizontal), wider than ``min_extent`` and taller than
+    30 cm: larger than any object on a table, so an object's side is never taken for a wall.
+    """
+    out = np.zeros(keep.shape, bool)
+    seen = np.zeros(keep.size, bool)  # vertical planes examined (walls or objects' sides)
+    idx = np.flatnonzero(keep.reshape(-1))
+    if len(idx) < 500:
+        return out
+    allp = P.reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    for _ in range(rounds):
+        idx = idx[~seen[idx]]
+        if len(idx) < 500:
+            break
+        pick = idx if len(idx) <= 20000 else rng.choice(idx, 20000, replace=False)
+        pts = allp[pick]
+        band = np.maximum(3 * depth_sigma(pts[:, 2]), 0.006)
+        best, best_score = None, 0
+        for a, b, c in rng.integers(0, len(pts), (300, 3)):
+            n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
+            nn = np.linalg.norm(n)
+            if nn < 1e-9:
+                continue
+            n /= nn
+            if abs(n @ up) > 0.26:  # not vertical (within 15 degrees)
+                continue
+            d = -float(n @ pts[a])
+            score = int((np.abs(pts @ n + d) < band).sum())
+            if score > best_score:
+                best, best_score = (n, d), score
+        if best is None or best_score < 0.05 * len(pts):
+            break
+        n, d = best
+        inl = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(3 * depth_sigma(allp[:, 2]), 0.006))
+        horiz = np.cross(up, n)
+        horiz /= max(np.linalg.norm(horiz), 1e-9)
+        width = float(np.ptp(allp[inl] @ horiz)) if inl.any() else 0.0
+        height = float(np.ptp(allp[inl] @ up)) if inl.any() else 0.0
+        seen |= inl
+        if width >= min_extent and height >= 0.3:  # else an object's side: set aside, look on
+            out |= inl.reshape(keep.shape)
+    return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +285,8 @@ def preprocess(
     min_height: float | None = None,
     max_height: float = 0.5,
     margin: float = 0.02,
-    footprint_margin: float = 0.01,
+    footprint_margin: float = 0.10,
+    min_wall_extent: float = 0.4,
     min_points: int = 20,
 ) -> Preprocessed:
     """Remove the table and everything that is not on it (see the module docstring).
@@ -202,7 +298,9 @@ def preprocess(
       min_height: keep points at least this high (default: 3 sigma of the depth noise, >= 4 mm).
       max_height: drop points higher than this above the table (m).
       margin: grow the search region by this much around the object points (m).
-      footprint_margin: keep points up to this far outside the table's footprint (m).
+      footprint_margin: keep points up to this far outside the visible table's footprint (m): the
+        table continues under the objects that hide it.
+      min_wall_extent: vertical planes wider than this (and 30 cm tall) are walls, not objects.
     """
     table = table or estimate_table(obs)
     cam = obs.camera
@@ -215,7 +313,9 @@ def preprocess(
         valid &= m
     h = table.height(P)
     lo = np.maximum(3 * depth_sigma(P[..., 2]), 0.004) if min_height is None else min_height
-    keep = valid & (h > lo) & (h < max_height) & ~table.inliers
+    above = valid & (h > lo) & ~table.inliers
+    # Walls first, on everything above the table: the height cap would cut them into small pieces.
+    keep = above & ~_walls(P, above, table.normal, min_wall_extent) & (h < max_height)
     Q = table.to_table(P)
     if len(table.footprint) >= 3:
         poly = table.footprint

@@ -170,6 +170,7 @@ class Scorer:
         self._scenes: dict[str, _Scene] = {}
         self._bank = None
         self._memo: collections.OrderedDict = collections.OrderedDict()
+        self._cands: dict[str, dict] = {}
         self._memo_bytes = 0
         self._lock = threading.RLock()
         self._ids = itertools.count(1)
@@ -272,6 +273,8 @@ class Scorer:
     def drop_scene(self, handle: str) -> None:
         with self._lock:
             self._scenes.pop(handle, None)
+            for k in [k for k, v in self._cands.items() if v["scene"] == handle]:
+                del self._cands[k]
             for k in [k for k in self._memo if k[0] == handle]:
                 self._memo_bytes -= self._memo.pop(k)[0].nbytes
 
@@ -287,8 +290,11 @@ class Scorer:
         c = sc.camera
         return jnp.asarray(np.array([sc.delta, self.config.occlusion_tol, 1.0 if clutter else 0.0, c.fx, c.fy, c.cx, c.cy], np.float32))
 
-    def _render_group(self, sc: _Scene, mid: str, poses: np.ndarray):
-        """Render poses of one model (<= MAX_BATCH) into ROIs: (depth device (nb,h,w), origins, n)."""
+    def _render_group(self, sc: _Scene, mid: str, poses: np.ndarray, roi_only: bool = False):
+        """Render poses of one model (<= MAX_BATCH) into ROIs: (depth device (nb,h,w), origins, n).
+
+        With ``roi_only`` only the pre-pass runs, growing the model's sticky ROI as needed.
+        """
         dev = self._dev[mid]
         cam = sc.camera
         size = (cam.width, cam.height)
@@ -301,6 +307,8 @@ class Scorer:
         margin = max(sc.radius)
         roi, origins, empty = R.roi_for(np.asarray(bbox), size, margin=margin, floor=sc.roi.get(mid, (0, 0)))
         sc.roi[mid] = roi  # sticky: later batches of this model reuse (at least) this ROI
+        if roi_only:
+            return None
         depth = R.rasterize(dev["tris"], dev["closed"], Pd, intr, size, roi, origins, np.asarray(cls))
         return depth, origins, Pd, n
 
@@ -432,6 +440,85 @@ class Scorer:
             self.stats["hypotheses"] += B
             self.stats["requests"] += 1
             return ScoreResult(counts, residual, sc.n_observed, sc.exact, {"seconds": dt, "device_calls": calls, "hypotheses": B})
+
+    # -- candidate sets: render once, score against many parents -----------------------------
+
+    def add_candidates(self, handle: str, model_id: str, poses) -> str:
+        """Render poses of one model once and keep them on the device; returns a set handle.
+
+        The search scores the same single-object placements against many partial scenes; a
+        candidate set makes every such request a cost-kernel call, with no rendering.
+        """
+        with self._lock:
+            sc = self.scene(handle)
+            self.model(model_id)
+            P = np.asarray(poses, dtype=np.float64).reshape(-1, 4, 4)
+            self._normalise_request(ScoreRequest(handle, model_id, P))
+            # First the ROI that every chunk needs (a cheap pre-pass), so that all share one ROI.
+            for s0 in range(0, len(P), R.MAX_BATCH):
+                self._render_group(sc, model_id, P[s0 : s0 + R.MAX_BATCH].astype(np.float32), roi_only=True)
+            roi = sc.roi[model_id]
+            depth, origins = self._render_all(sc, model_id, P)
+            cid = f"cands-{next(self._ids)}"
+            self._cands[cid] = {
+                "scene": handle, "model": model_id, "depth": depth, "origins": jnp.asarray(origins),
+                "origins_np": origins, "poses": jnp.asarray(P.astype(np.float32)), "poses_np": P, "roi": roi,
+            }  # fmt: skip
+            return cid
+
+    def _render_all(self, sc, model_id, P):
+        """Render all poses with the (now fixed) sticky ROI: (N, h, w) device depth, (N, 2) origins."""
+        out_d, out_o = [], []
+        for s0 in range(0, len(P), R.MAX_BATCH):
+            depth, origins, _, n = self._render_group(sc, model_id, P[s0 : s0 + R.MAX_BATCH].astype(np.float32))
+            out_d.append(depth[:n])
+            out_o.append(origins[:n])
+        return jnp.concatenate(out_d), np.concatenate(out_o)
+
+    def candidates(self, cid: str) -> dict:
+        try:
+            return self._cands[cid]
+        except KeyError:
+            raise NotFoundError("candidates", cid) from None
+
+    def drop_candidates(self, cid: str) -> None:
+        self._cands.pop(cid, None)
+
+    def score_candidates(self, cid: str, parent=(), indices=None, *, clutter: bool = False, residual: bool = False) -> ScoreResult:
+        """Score (a subset of) a candidate set against a parent scene; no rendering happens."""
+        t0 = time.perf_counter()
+        with self._lock:
+            c = self.candidates(cid)
+            sc = self.scene(c["scene"])
+            parent = [p if isinstance(p, Placement) else Placement.of(*p) for p in parent]
+            st = self._parent_state(sc, parent, residual)
+            params = self._params(sc, clutter)
+            bank = self._sdf_bank()
+            N = c["depth"].shape[0]
+            idx = np.arange(N) if indices is None else np.asarray(indices, np.int64)
+            if idx.size and (idx.min() < 0 or idx.max() >= N):
+                raise InputError("indices", f"candidate indices must be in [0, {N})")
+            out = np.zeros((len(idx), len(C.COUNTS)), np.int64)
+            mindex = self._dev[c["model"]]["index"]
+            calls = 0
+            for s0 in range(0, len(idx), R.MAX_BATCH):
+                part = idx[s0 : s0 + R.MAX_BATCH]
+                nb = R.batch_bucket(len(part))
+                pad = np.concatenate([part, np.repeat(part[:1], nb - len(part))]) if nb > len(part) else part
+                pj = jnp.asarray(pad.astype(np.int32))
+                counts = C.edge_counts(
+                    c["depth"][pj], c["origins"][pj], c["poses"][pj], jnp.full((nb,), mindex, jnp.int32),
+                    sc.arrays, {"depth": st["depth"], "residual": st["residual"]}, bank, params,
+                    roi=c["roi"], radius=sc.radius, pad=PAD,
+                )  # fmt: skip
+                out[s0 : s0 + len(part)] = np.asarray(counts)[: len(part)]
+                calls += 1
+            counts = {k: out[:, i] for i, k in enumerate(C.COUNTS)}
+            res = (st["n_residual"] - counts["res_explained"]) if residual else None
+            self.stats["hypotheses"] += len(idx)
+            return ScoreResult(
+                counts, res, sc.n_observed, sc.exact, {"seconds": time.perf_counter() - t0, "device_calls": calls, "hypotheses": len(idx)}
+            )
 
     def evaluate(self, handle: str, placements) -> dict:
         """Full explanation cost of a complete scene (Eq. 3.1): J_o, J_r and their point sets' sizes."""

@@ -295,11 +295,21 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
         for i, T in zip(order, poses_o):
             poses[i] = T
         centre = np.mean([T[:2, 3] for T in poses[: len(chosen)]], 0)
-        T_ct = look_at_table(rng.uniform(*config.distance), rng.uniform(*config.elevation_deg), azimuth, (centre[0], centre[1], 0.04))
-        roll = math.radians(rng.uniform(-config.roll_deg, config.roll_deg))
-        Rr = np.eye(4)
-        Rr[:2, :2] = [[math.cos(roll), -math.sin(roll)], [math.sin(roll), math.cos(roll)]]
-        T_ct = Rr @ T_ct
+        # A camera a robot would have: no object nearer than 35 cm (corners of the objects'
+        # bounding boxes), looking at the group.
+        for _ in range(50):
+            T_ct = look_at_table(rng.uniform(*config.distance), rng.uniform(*config.elevation_deg), azimuth, (centre[0], centre[1], 0.04))
+            roll = math.radians(rng.uniform(-config.roll_deg, config.roll_deg))
+            Rr = np.eye(4)
+            Rr[:2, :2] = [[math.cos(roll), -math.sin(roll)], [math.sin(roll), math.cos(roll)]]
+            T_ct = Rr @ T_ct
+            near = min(
+                float(((it.mesh.bounding_box.vertices @ (T_ct @ T)[:3, :3].T) + (T_ct @ T)[:3, 3])[:, 2].min())
+                for it, T in zip(items, poses)
+            )
+            if near >= 0.35:
+                break
+            azimuth = (azimuth + rng.uniform(-40, 40)) % 360
         # The room: table top (its surface at z = 0), floor 0.72 m below, and sometimes a wall.
         table_size = (rng.uniform(0.8, 1.4), rng.uniform(0.6, 1.0), 0.04)
         room = [_box_item("table", table_size, (centre[0] + rng.uniform(-0.1, 0.1), centre[1] + rng.uniform(-0.1, 0.1), -0.02))]

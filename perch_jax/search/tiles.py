@@ -76,7 +76,11 @@ def random_walk(state, steps, n, rng) -> tuple:
     prev = -1
     for _ in range(steps):
         r, c = divmod(z, n)
-        nb = [rr * n + cc for rr, cc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)) if 0 <= rr < n and 0 <= cc < n and rr * n + cc != prev]
+        nb = [
+            rr * n + cc
+            for rr, cc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1))
+            if 0 <= rr < n and 0 <= cc < n and rr * n + cc != prev
+        ]
         j = nb[rng.integers(len(nb))]
         s[z], s[j] = s[j], 0
         prev, z = z, j

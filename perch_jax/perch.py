@@ -1,0 +1,697 @@
+"""PERCH, C-PERCH and D2P: multi-object pose estimation as a search over scenes (thesis Ch. 3-5).
+
+``estimate(observation, objects, config)`` runs the whole pipeline:
+
+1. PERCH setup: find the table (RANSAC), keep the points standing on it, derive the x-y region.
+2. Hypotheses: for every model, every resting pose x a grid of (x, y) cells near the observed
+   points x yaws (fewer for symmetric objects). Each is rendered once (a scorer candidate set).
+3. The Monotone Scene Generation Tree: a state is a set of placed objects; a successor adds one
+   object that does not occlude the scene so far (R_{i-1} subset of R_i, Eq. 3.4). Successor
+   costs come as one batch per expanded state: the memoised renders are composed with the
+   parent by min and scored (Eq. 3.5; C-PERCH Eq. 4.2 with clutter), normalised (Sec. 4.5.3).
+   Successors whose footprint collides with a placed object, or that would be hidden entirely
+   behind placed objects, are pruned. Costs are lazy (Sec. 4.5.2): a successor carries the cost of
+   its grid pose; when it is about to be expanded, its new object is refined by local ICP of its
+   visible part (matches within half the grid step, Sec. 3.6.2), re-rendered and re-scored, and
+   the better of the two poses is kept.
+4. Focal-MHA* (Improved MHA*, Alg. 8) with the zero anchor heuristic and the inadmissible
+   h_depth and h_overlap (Sec. 3.4.2), plus one heuristic per detection for D2P (Eq. 5.1), finds a
+   goal (all K objects placed) whose cost is within w of the best explanation over the grid
+   hypotheses, or the best one found when the time limit is hit.
+
+C-PERCH's pose uncertainty (Eq. 4.7) comes from sweeping alpha: each distinct solution becomes a
+pose particle weighted by the prior mass of the alphas that produced it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections import Counter
+
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+
+from perch_jax.errors import InputError
+from perch_jax.icp import ObservedCloud, apply_3dof, icp_3dof
+from perch_jax.models import ObjectModel
+from perch_jax.observation import Observation
+from perch_jax.plane import Preprocessed, estimate_table, preprocess
+from perch_jax.scorer import Placement, Scorer, ScoreRequest
+from perch_jax.search import Limits, Successors, improved_mha_star
+from perch_jax.table import check_rigid, table_poses
+
+METHODS = ("perch", "cperch", "d2p", "greedy")
+HULL_VERTICES = 24
+
+
+@dataclasses.dataclass
+class Detection:
+    """A 2-D detection for D2P: a model id, a box (x0, y0, x1, y1) in full-resolution pixels, a confidence."""
+
+    label: str
+    box: tuple[float, float, float, float]
+    confidence: float = 1.0
+
+
+@dataclasses.dataclass
+class EstimatorConfig:
+    """Estimator settings (defaults follow the thesis where it gives them).
+
+    method: "perch", "cperch" (clutter mode), "d2p" (PERCH guided by ``detections``), "greedy".
+    w: suboptimality bound of Focal-MHA*. grid_step: x-y discretisation (m); yaw_step_deg: yaw
+    discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
+    alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
+    time_limit: seconds for the search (the best scene found so far is returned); clutter: for
+    "d2p", search in C-PERCH mode.
+    """
+
+    method: str = "cperch"
+    w: float = 3.0
+    grid_step: float = 0.02
+    yaw_step_deg: float = 22.5
+    delta: float = 0.005
+    alpha: float = 0.5
+    alpha_sweep: tuple[float, ...] | None = None
+    normalize: bool = True
+    icp: bool = True
+    icp_iterations: int = 15
+    time_limit: float | None = 30.0
+    max_expansions: int | None = None
+    scoring_width: int = 160
+    occlusion_tolerance: float = 0.05
+    min_visible: float = 0.05
+    collision_tolerance: float = 0.006
+    detections: list | None = None
+    detection_threshold: float = 0.2
+    detection_radius: float = 0.05
+    clutter: bool = True
+    max_hypotheses: int = 60000
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise InputError("method", f"must be one of {METHODS}, got {self.method!r}")
+        if not self.w >= 1:
+            raise InputError("w", f"must be >= 1, got {self.w}")
+        if not 0.002 <= self.grid_step <= 0.2:
+            raise InputError("grid_step", f"must be between 2 mm and 20 cm (in metres), got {self.grid_step}")
+        if not 1 <= self.yaw_step_deg <= 180:
+            raise InputError("yaw_step_deg", f"must be between 1 and 180 degrees, got {self.yaw_step_deg}")
+        if self.alpha < 0:
+            raise InputError("alpha", "must be >= 0")
+        if self.time_limit is not None and self.time_limit <= 0:
+            raise InputError("time_limit", "must be positive")
+        if self.method == "d2p" and not self.detections:
+            raise InputError("detections", "D2P needs detections (label, box, confidence)")
+
+    @property
+    def clutter_mode(self) -> bool:
+        return self.method == "cperch" or (self.method in ("d2p", "greedy") and self.clutter)
+
+
+@dataclasses.dataclass
+class ObjectEstimate:
+    """One estimated object."""
+
+    model: str
+    pose: np.ndarray  # (4, 4) camera-from-model, metres
+    pose_table: np.ndarray  # (4, 4) table-from-model
+    rest: int
+    x: float
+    y: float
+    yaw: float
+    cost: float  # its edge cost
+    terms: dict  # the counts behind it (j_r, j_o, n_r, n_o, n_clutter, ...)
+    refined: bool
+
+    def to_dict(self) -> dict:
+        return {
+            "model": self.model,
+            "pose": self.pose.tolist(),
+            "pose_table": self.pose_table.tolist(),
+            "rest": self.rest,
+            "x": self.x,
+            "y": self.y,
+            "yaw": self.yaw,
+            "cost": self.cost,
+            "terms": {k: int(v) if isinstance(v, (int, np.integer)) else v for k, v in self.terms.items()},
+            "refined": self.refined,
+        }
+
+
+@dataclasses.dataclass
+class Result:
+    """What ``estimate`` returns.
+
+    status: "solved" (within the bound), "time_limit"/"expansion_limit" (best found so far), or
+    "fallback" (the search found no complete scene in time: the greedy answer is returned).
+    bound: proven factor cost <= bound * best cost over the grid hypotheses (inf when unknown).
+    """
+
+    objects: list[ObjectEstimate]
+    cost: float
+    bound: float
+    status: str
+    method: str
+    camera_from_table: np.ndarray
+    explanation: dict  # Eq. 3.1 on the final scene: j_o, j_r, n_observed, n_rendered
+    depth: np.ndarray  # (h, w) reconstructed scoring-resolution depth (0 where empty)
+    observed: np.ndarray  # (h, w) the scored observation (object points only)
+    stats: dict
+    particles: list = dataclasses.field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "status": self.status,
+            "method": self.method,
+            "cost": self.cost,
+            "bound": self.bound,
+            "objects": [o.to_dict() for o in self.objects],
+            "camera_from_table": self.camera_from_table.tolist(),
+            "explanation": {k: v for k, v in self.explanation.items() if k != "depth"},
+            "stats": self.stats,
+            "particles": [
+                {"weight": p["weight"], "alphas": p["alphas"], "objects": [o.to_dict() for o in p["objects"]]} for p in self.particles
+            ],
+        }
+
+
+class _State:
+    """A set of placed candidates (order kept for display; equality is set equality)."""
+
+    __slots__ = ("gids", "key")
+
+    def __init__(self, gids: tuple):
+        self.gids = gids
+        self.key = frozenset(gids)
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return self.key == other.key
+
+    def __len__(self):
+        return len(self.gids)
+
+    def __repr__(self):
+        return f"State{self.gids}"
+
+
+def _hulls(model: ObjectModel, rest_T: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(len(yaws), HULL_VERTICES, 2) footprint polygons (table x-y, model origin at 0)."""
+    v = model.mesh.vertices @ rest_T[:3, :3].T + rest_T[:3, 3]
+    xy = v[:, :2]
+    h = xy[ConvexHull(xy).vertices]
+    if len(h) > HULL_VERTICES:
+        h = h[np.linspace(0, len(h) - 1, HULL_VERTICES).round().astype(int)]
+    h = np.concatenate([h, np.repeat(h[-1:], HULL_VERTICES - len(h), 0)])
+    out = []
+    for a in yaws:
+        c, s = math.cos(a), math.sin(a)
+        out.append(h @ np.array([[c, -s], [s, c]]).T)
+    return np.stack(out)
+
+
+def _overlaps(polys: np.ndarray, other: np.ndarray, tol: float) -> np.ndarray:
+    """(N,) whether each convex polygon in (N, V, 2) overlaps ``other`` (V2, 2) by more than tol."""
+
+    def normals(p):
+        e = np.roll(p, -1, axis=-2) - p
+        return np.stack([-e[..., 1], e[..., 0]], -1)
+
+    na = normals(polys)  # (N, V, 2)
+    nb = normals(other)  # (V2, 2)
+    la = np.linalg.norm(na, axis=-1, keepdims=True)
+    lb = np.linalg.norm(nb, axis=-1, keepdims=True)
+    na = na / np.maximum(la, 1e-12)
+    nb = nb / np.maximum(lb, 1e-12)
+    # axes of each polygon: project both polygons, look for a gap wider than -tol (overlap < tol)
+    pa = np.einsum("nvk,nak->nva", polys, na)  # (N, V, V axes)
+    pb = np.einsum("wk,nak->nwa", other, na)  # (N, V2, V axes)
+    sep_a = (pa.max(1) < pb.min(1) + tol) | (pb.max(1) < pa.min(1) + tol)
+    sep_a &= la[..., 0] > 1e-12
+    qa = np.einsum("nvk,ak->nva", polys, nb)  # (N, V, V2 axes)
+    qb = other @ nb.T  # (V2, V2 axes)
+    sep_b = (qa.max(1) < qb.min(0) + tol) | (qb.max(0) < qa.min(1) + tol)
+    sep_b &= (lb[:, 0] > 1e-12)[None, :]
+    return ~(sep_a.any(1) | sep_b.any(1))
+
+
+class Perch:
+    """One estimation problem: scene, models, hypotheses and the search over them."""
+
+    def __init__(
+        self,
+        observation: Observation,
+        objects,
+        config: EstimatorConfig,
+        *,
+        camera_from_table=None,
+        mask=None,
+        bounds=None,
+        scorer=None,
+        progress=None,
+    ):
+        config.validate()
+        self.cfg = config
+        self.say = progress or (lambda s: None)
+        self.t0 = time.perf_counter()
+        self.models: list[ObjectModel] = list(objects)
+        if not self.models:
+            raise InputError("objects", "give at least one object model")
+        for m in self.models:
+            if not isinstance(m, ObjectModel):
+                raise InputError("objects", f"expected ObjectModel instances, got {type(m).__name__}")
+        self.counts = Counter(m.name for m in self.models)
+        self.unique = {m.name: m for m in self.models}
+        self.K = len(self.models)
+        # 1. PERCH setup
+        table = None
+        if camera_from_table is not None:
+            T = check_rigid(camera_from_table, "camera_from_table")
+            from perch_jax.plane import Table
+
+            n = T[:3, 2]
+            table = Table(n, -float(n @ T[:3, 3]), T, np.zeros(observation.depth.shape, bool), np.zeros((0, 2)), 0.0)
+        else:
+            table = estimate_table(observation)
+        self.pre: Preprocessed = preprocess(observation, table, mask=mask, bounds=bounds)
+        self.T_ct = self.pre.table.camera_from_table
+        self.T_tc = np.linalg.inv(self.T_ct)
+        self.say(
+            f"table found; {int(self.pre.objects.sum())} object points; region x {self.pre.region[0]:.2f}..{self.pre.region[1]:.2f} m, y {self.pre.region[2]:.2f}..{self.pre.region[3]:.2f} m"
+        )
+        # 2. scorer scene (object points only) and hypotheses
+        self.scorer = scorer or Scorer()
+        for m in self.unique.values():
+            self.scorer.add_model(m)
+        self.scene = self.scorer.add_scene(self.pre.observation, delta=config.delta, scoring_width=config.scoring_width)
+        sc = self.scorer.scene(self.scene)
+        self.cam = sc.camera
+        self.n_obs = sc.n_observed
+        pts = self.cam.backproject(sc.depth)[sc.depth > 0]
+        self.cloud = ObservedCloud(self._to_table(pts))
+        self._build_candidates()
+        self.refined: dict = {}
+        self.grid_cost: dict = {}
+        self.terms: dict = {}
+        self.hypotheses_scored = 0
+
+    # -- geometry helpers ------------------------------------------------------------------
+
+    def _to_table(self, pts_cam: np.ndarray) -> np.ndarray:
+        return pts_cam @ self.T_tc[:3, :3].T + self.T_tc[:3, 3]
+
+    def _build_candidates(self):
+        cfg = self.cfg
+        x0, x1, y0, y1 = self.pre.region
+        xs = np.arange(x0, x1 + 1e-9, cfg.grid_step)
+        ys = np.arange(y0, y1 + 1e-9, cfg.grid_step)
+        GX, GY = np.meshgrid(xs, ys, indexing="ij")
+        cells = np.stack([GX.reshape(-1), GY.reshape(-1)], 1)
+        tree = cKDTree(self.cloud.points[:, :2])
+        self.cand = {}
+        self.gid_of: list[tuple[str, int]] = []
+        total = 0
+        for name, m in self.unique.items():
+            rests, X, Y, A, hulls = [], [], [], [], []
+            for k, T in enumerate(m.resting.transforms):
+                period = m.symmetry.yaw_period(T[:3, :3])
+                yaws = np.array([0.0]) if period == 0 else np.arange(0, period - 1e-9, math.radians(cfg.yaw_step_deg))
+                fp = _hulls(m, T, np.array([0.0]))[0]
+                radius = float(np.linalg.norm(fp, axis=1).max())
+                # cells whose footprint disc holds observed points
+                near = np.array([len(r) > 0 for r in tree.query_ball_point(cells, radius)])
+                c = cells[near]
+                H = _hulls(m, T, yaws)  # (Y, V, 2)
+                for iy, a in enumerate(yaws):
+                    rests.append(np.full(len(c), k))
+                    X.append(c[:, 0])
+                    Y.append(c[:, 1])
+                    A.append(np.full(len(c), a))
+                    hulls.append(H[iy][None] + c[:, None, :])
+            rests, X, Y, A = (np.concatenate(v) if v else np.zeros(0) for v in (rests, X, Y, A))
+            if len(X) == 0:
+                raise InputError("objects", f"no hypothesis of {name} fits the observed points")
+            Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)
+            Tc = self.T_ct @ Tt
+            cid = self.scorer.add_candidates(self.scene, name, Tc)
+            base = len(self.gid_of)
+            self.gid_of += [(name, i) for i in range(len(X))]
+            self.cand[name] = {
+                "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": Tc,
+                "hulls": np.concatenate(hulls), "base": base, "n": len(X),
+            }  # fmt: skip
+            total += len(X)
+        if total > cfg.max_hypotheses:
+            raise InputError(
+                "grid_step", f"{total} hypotheses exceed max_hypotheses={cfg.max_hypotheses}; use a coarser grid or a smaller region"
+            )
+        self.n_hypotheses = total
+        per_model = ", ".join(f"{n}: {c['n']}" for n, c in self.cand.items())
+        self.say(f"{total} hypotheses rendered ({per_model}) [{time.perf_counter() - self.t0:.1f} s]")
+
+    # -- states ----------------------------------------------------------------------------
+
+    def placement(self, parent_key: frozenset, gid: int) -> tuple[str, np.ndarray, np.ndarray, bool]:
+        """(model, camera pose, table pose, refined?) of candidate gid added to parent_key."""
+        name, i = self.gid_of[gid]
+        r = self.refined.get((parent_key, gid))
+        if r is not None:
+            return name, self.T_ct @ r, r, True
+        c = self.cand[name]
+        return name, c["camera"][i], c["table"][i], False
+
+    def placements(self, state: _State) -> list[Placement]:
+        out, prefix = [], []
+        for gid in state.gids:
+            name, P, _, _ = self.placement(frozenset(prefix), gid)
+            out.append(Placement.of(name, P))
+            prefix.append(gid)
+        return out
+
+    def remaining(self, state: _State) -> Counter:
+        have = Counter(self.gid_of[g][0] for g in state.gids)
+        return self.counts - have
+
+    def edge_costs(self, counts: dict, residual, n_visible_fraction=None) -> np.ndarray:
+        cfg = self.cfg
+        jr = counts["j_r"].astype(float)
+        jo = counts["j_o"].astype(float)
+        if cfg.normalize:
+            c = jr / np.maximum(counts["n_r"], 1) + jo / np.maximum(counts["n_o"], 1)
+        else:
+            c = jr + jo
+        if self.cfg.clutter_mode:
+            cl = counts["n_clutter"].astype(float)
+            c = c + self.alpha * (cl / np.maximum(counts["n_visible"], 1) if cfg.normalize else cl)
+        if residual is not None:
+            res = np.asarray(residual, float)
+            c = c + (res / max(self.n_obs / self.K, 1.0) if cfg.normalize else res)
+        return c
+
+    def _footprints(self, state: _State) -> list[np.ndarray]:
+        out, prefix = [], []
+        for gid in state.gids:
+            name, i = self.gid_of[gid]
+            r = self.refined.get((frozenset(prefix), gid))
+            c = self.cand[name]
+            if r is None:
+                out.append(c["hulls"][i])
+            else:
+                # the refined pose moved the hull: recompute from the grid hull with the ICP motion
+                dx, dy = r[0, 3] - c["x"][i], r[1, 3] - c["y"][i]
+                dyaw = math.atan2(r[1, 0], r[0, 0]) - math.atan2(c["table"][i][1, 0], c["table"][i][0, 0])
+                cs, sn = math.cos(dyaw), math.sin(dyaw)
+                h = c["hulls"][i] - [c["x"][i], c["y"][i]]
+                out.append(h @ np.array([[cs, -sn], [sn, cs]]).T + [c["x"][i] + dx, c["y"][i] + dy])
+            prefix.append(gid)
+        return out
+
+    # -- the search problem ----------------------------------------------------------------
+
+    @property
+    def start(self):
+        return _State(())
+
+    def is_goal(self, s: _State) -> bool:
+        return len(s) == self.K
+
+    def successors(self, s: _State) -> Successors:
+        cfg = self.cfg
+        parent = self.placements(s)
+        last = len(s) == self.K - 1
+        residual = last and not cfg.clutter_mode
+        polys = self._footprints(s)
+        children, costs = [], []
+        for name, n_left in self.remaining(s).items():
+            if n_left <= 0:
+                continue
+            c = self.cand[name]
+            res = self.scorer.score_candidates(c["cid"], parent, clutter=cfg.clutter_mode, residual=residual)
+            self.hypotheses_scored += len(res)
+            k = res.counts
+            keep = k["n_visible"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
+            keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
+            for poly in polys:
+                keep &= ~_overlaps(c["hulls"], poly, cfg.collision_tolerance)
+            cost = self.edge_costs(k, res.residual if residual else None)
+            idx = np.flatnonzero(keep)
+            for i in idx:
+                child = _State(s.gids + (c["base"] + int(i),))
+                children.append(child)
+                costs.append(float(cost[i]))
+                self.grid_cost[(s.key, child.key)] = float(cost[i])
+                self.terms[(s.key, c["base"] + int(i))] = {kk: int(v[i]) for kk, v in k.items()} | (
+                    {"residual": int(res.residual[i])} if residual else {}
+                )
+        return Successors(children, costs, lazy=cfg.icp)
+
+    def evaluate(self, parent: _State, child: _State) -> float:
+        """The lazy edge's true cost: ICP-refine the new object, re-render, re-score; keep the better."""
+        gid = child.gids[-1]
+        grid = self.grid_cost[(parent.key, child.key)]
+        name, i = self.gid_of[gid]
+        c = self.cand[name]
+        pl = self.placements(parent)
+        # visible points of the candidate given the parent: memoised render vs the parent depth
+        cd = self.scorer.candidates(c["cid"])
+        D = np.asarray(cd["depth"][i])
+        r0, c0 = cd["origins_np"][i]
+        h, w = D.shape
+        Dp = self.scorer.compose(self.scene, pl)[r0 : r0 + h, c0 : c0 + w]
+        vis = np.isfinite(D) & (D < Dp)
+        if vis.sum() < 10:
+            return grid
+        rays = self.cam.rays()[r0 : r0 + h, c0 : c0 + w]
+        pts = self._to_table(rays[vis] * D[vis][:, None])
+        T0 = c["table"][i]
+        dx, dy, dyaw, rms, m = icp_3dof(pts, self.cloud, T0[:2, 3], self.cfg.grid_step / 2, iterations=self.cfg.icp_iterations)
+        if m == 0 or (abs(dx) < 1e-4 and abs(dy) < 1e-4 and abs(dyaw) < 1e-4):
+            return grid
+        T1 = apply_3dof(T0, dx, dy, dyaw)
+        last = len(child) == self.K
+        residual = last and not self.cfg.clutter_mode
+        res = self.scorer.score(
+            ScoreRequest(self.scene, name, (self.T_ct @ T1)[None], parent=pl, clutter=self.cfg.clutter_mode, residual=residual)
+        )
+        self.hypotheses_scored += 1
+        k = res.counts
+        if k["n_occluding"][0] > max(3, self.cfg.occlusion_tolerance * k["n_visible"][0]):
+            return grid
+        cost = float(self.edge_costs(k, res.residual if residual else None)[0])
+        if cost < grid:
+            self.refined[(parent.key, gid)] = T1
+            self.terms[(parent.key, gid)] = {kk: int(v[0]) for kk, v in k.items()} | (
+                {"residual": int(res.residual[0])} if residual else {}
+            )
+            return cost
+        return grid
+
+    # heuristics (Sec. 3.4.2, Eq. 5.1)
+
+    def h_depth(self, s: _State) -> float:
+        return float(self.K - len(s))
+
+    def h_overlap(self, s: _State) -> float:
+        got, prefix = 0, []
+        for gid in s.gids:
+            t = self.terms.get((frozenset(prefix), gid))
+            got += t["n_o"] if t else 0
+            prefix.append(gid)
+        return max(0.0, 1.0 - got / max(self.n_obs, 1))
+
+    def detection_heuristics(self) -> list:
+        cfg = self.cfg
+        out = []
+        if not cfg.detections:
+            return out
+        full = self.pre.observation
+        P = full.camera.backproject(full.depth)
+        valid = full.depth > 0
+        for d in cfg.detections:
+            det = d if isinstance(d, Detection) else Detection(**d)
+            if det.confidence < cfg.detection_threshold:
+                continue
+            if det.label not in self.unique:
+                raise InputError("detections.label", f"unknown model {det.label!r}")
+            x0, y0, x1, y1 = (int(round(v)) for v in det.box)
+            box = np.zeros_like(valid)
+            box[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = True
+            sel = valid & box
+            if sel.sum() < 5:
+                continue
+            centre = self._to_table(P[sel]).mean(0)[:2]  # projected onto the support plane
+
+            def h(s, label=det.label, p=centre):
+                if not s.gids:
+                    return math.inf
+                name, i = self.gid_of[s.gids[-1]]
+                if name != label:
+                    return math.inf
+                c = self.cand[name]
+                dist = abs(c["x"][i] - p[0]) + abs(c["y"][i] - p[1])  # the 1-norm, as in the thesis
+                return 0.0 if dist <= cfg.detection_radius else dist
+
+            out.append(h)
+        return out
+
+    # -- running ---------------------------------------------------------------------------
+
+    def search(self, alpha: float, time_limit: float | None):
+        """Focal-MHA* over the tree for one alpha (costs depend on alpha; renders do not)."""
+        self.alpha = alpha
+        self.refined.clear()
+        cfg = self.cfg
+        hs = [self.h_depth, self.h_overlap] + (self.detection_heuristics() if cfg.method == "d2p" else [])
+        return improved_mha_star(self, None, hs, w=cfg.w, variant="focal", limits=Limits(time=time_limit, expansions=cfg.max_expansions))
+
+    def greedy(self, alpha: float):
+        """The best single-object pose per object, no tree search (PERCH 2.0's fast mode), + ICP."""
+        self.alpha = alpha
+        root = self.start
+        succ = self.successors(root)
+        order = np.argsort(succ.costs, kind="stable")
+        chosen: list[int] = []
+        left = Counter(self.counts)
+        polys: list[np.ndarray] = []
+        for j in order:
+            st = succ.states[j]
+            gid = st.gids[-1]
+            name, i = self.gid_of[gid]
+            if left[name] <= 0:
+                continue
+            hull = self.cand[name]["hulls"][i]
+            if any(_overlaps(hull[None], p, self.cfg.collision_tolerance)[0] for p in polys):
+                continue
+            chosen.append(gid)
+            polys.append(hull)
+            left[name] -= 1
+            if sum(left.values()) == 0:
+                break
+        # refine each against the scene without the others (they were scored alone)
+        cost = 0.0
+        for gid in chosen:
+            child = _State((gid,))
+            self.grid_cost.setdefault((root.key, child.key), succ.costs[[s.key for s in succ.states].index(child.key)])
+            cost += self.evaluate(root, child) if self.cfg.icp else self.grid_cost[(root.key, child.key)]
+        return chosen, cost
+
+    def objects_of(self, gids, independent: bool = False) -> list[ObjectEstimate]:
+        out, prefix = [], []
+        for gid in gids:
+            key = frozenset() if independent else frozenset(prefix)
+            name, P, Tt, refined = self.placement(key, gid)
+            _, i = self.gid_of[gid]
+            c = self.cand[name]
+            t = self.terms.get((key, gid), {})
+            yaw = math.atan2(Tt[1, 0], Tt[0, 0]) - math.atan2(
+                self.unique[name].resting.transforms[c["rest"][i]][1, 0], self.unique[name].resting.transforms[c["rest"][i]][0, 0]
+            )
+            out.append(
+                ObjectEstimate(
+                    name,
+                    P,
+                    Tt,
+                    int(c["rest"][i]),
+                    float(Tt[0, 3]),
+                    float(Tt[1, 3]),
+                    float((yaw + math.pi) % (2 * math.pi) - math.pi),
+                    float(
+                        self.edge_costs({k: np.array([v]) for k, v in t.items()}, np.array([t["residual"]]) if "residual" in t else None)[0]
+                    )
+                    if t
+                    else math.nan,
+                    t,
+                    refined,
+                )
+            )
+            prefix.append(gid)
+        return out
+
+
+def estimate(
+    observation: Observation,
+    objects,
+    config: EstimatorConfig | None = None,
+    *,
+    camera_from_table=None,
+    mask=None,
+    bounds=None,
+    scorer=None,
+    progress=None,
+) -> Result:
+    """Estimate the poses of ``objects`` (a list of ObjectModel; repeat a model for replicates).
+
+    See the module docstring. ``camera_from_table`` skips plane estimation; ``mask`` (image) and
+    ``bounds`` (table-frame x_min, x_max, y_min, y_max) restrict the workspace.
+    """
+    cfg = config or EstimatorConfig()
+    t0 = time.perf_counter()
+    P = Perch(observation, objects, cfg, camera_from_table=camera_from_table, mask=mask, bounds=bounds, scorer=scorer, progress=progress)
+    say = P.say
+    particles = []
+    if cfg.method == "greedy":
+        gids, cost = P.greedy(cfg.alpha)
+        objs = P.objects_of(gids, independent=True)
+        status, bound, st = "solved", math.inf, {}
+    else:
+        alphas = list(cfg.alpha_sweep) if cfg.alpha_sweep and cfg.clutter_mode else [cfg.alpha]
+        runs = []
+        left = None if cfg.time_limit is None else max(0.5, cfg.time_limit - (time.perf_counter() - t0))
+        for a in alphas:
+            res = P.search(a, None if left is None else left / len(alphas))
+            say(
+                f"alpha {a:g}: {res.status}, cost {res.cost:.4f}, {res.stats.expanded} expansions, {res.stats.generated} successors [{time.perf_counter() - t0:.1f} s]"
+            )
+            runs.append((a, res))
+        a, res = min(runs, key=lambda r: (r[0] != cfg.alpha, r[1].cost))
+        st = res.stats.as_dict()
+        if res.goal is None:
+            say("no complete scene within the limits: falling back to the greedy answer")
+            gids, cost = P.greedy(cfg.alpha)
+            objs = P.objects_of(gids, independent=True)
+            status, bound = "fallback", math.inf
+        else:
+            gids = res.goal.gids
+            objs = P.objects_of(gids)
+            cost, status, bound = res.cost, res.status, res.bound
+        if len(runs) > 1:
+            particles = _particles(P, runs)
+    placements = [Placement.of(o.model, o.pose) for o in objs]
+    ev = P.scorer.evaluate(P.scene, placements)
+    depth = ev.pop("depth")
+    stats = dict(st, hypotheses=P.n_hypotheses, hypotheses_scored=P.hypotheses_scored, seconds=round(time.perf_counter() - t0, 3))
+    return Result(
+        objs,
+        float(cost),
+        float(bound),
+        status,
+        cfg.method,
+        P.T_ct,
+        ev,
+        np.where(np.isfinite(depth), depth, 0),
+        P.scorer.scoring_depth(P.scene),
+        stats,
+        particles,
+    )
+
+
+def _particles(P: Perch, runs) -> list:
+    """Group the alpha sweep's solutions into weighted pose particles (Eq. 4.7, uniform prior)."""
+    groups: list[dict] = []
+    for a, res in runs:
+        if res.goal is None:
+            continue
+        objs = P.objects_of(res.goal.gids)
+        key = sorted((o.model, round(o.x / 0.01), round(o.y / 0.01), round(o.yaw / math.radians(10))) for o in objs)
+        for g in groups:
+            if g["key"] == key:
+                g["alphas"].append(a)
+                break
+        else:
+            groups.append({"key": key, "alphas": [a], "objects": objs})
+    n = sum(len(g["alphas"]) for g in groups)
+    return [{"weight": len(g["alphas"]) / n, "alphas": g["alphas"], "objects": g["objects"]} for g in groups]
