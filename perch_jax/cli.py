@@ -83,6 +83,12 @@ def cmd_eval(args) -> int:
     return evaluate.main(args)
 
 
+def cmd_estimate(args) -> int:
+    from perch_jax import estimate_cli
+
+    return estimate_cli.main(args)
+
+
 def cmd_model(args) -> int:
     from perch_jax.models import load_model
 
@@ -139,6 +145,22 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--plots", help="write PNG plots (recall curves, observed vs estimated depth) here")
     e.add_argument("--no-vsd", action="store_true", help="skip VSD (it renders every matched pose)")
     e.set_defaults(fn=cmd_eval)
+
+    x = sub.add_parser("estimate", help="estimate object poses in one image of a BOP dataset")
+    x.add_argument("--bop", required=True, help="BOP dataset folder")
+    x.add_argument("--scene-id", type=int, required=True)
+    x.add_argument("--im-id", type=int, required=True)
+    x.add_argument("--obj-ids", help="comma-separated object ids (repeat an id for replicates); default: the ground truth's")
+    x.add_argument("--mask", help="PNG: non-zero pixels form the workspace")
+    x.add_argument("--clutter", type=float, help="C-PERCH clutter penalty alpha (implies --method cperch for perch)")
+    x.add_argument("--w", type=float, default=3.0, help="suboptimality bound of the search (default 3)")
+    x.add_argument("--time-limit", type=float, default=30.0, help="seconds (default 30)")
+    x.add_argument("--method", default="cperch", choices=["perch", "cperch", "d2p", "greedy"])
+    x.add_argument("--detections", help="JSON list of {label, box: [x0, y0, x1, y1], confidence} for d2p")
+    x.add_argument("--grid-step", type=float, default=0.04, help="x-y discretisation in metres (default 0.04)")
+    x.add_argument("--yaw-step", type=float, default=22.5, help="yaw discretisation in degrees (default 22.5)")
+    x.add_argument("--out", required=True, help="results CSV (BOP format)")
+    x.set_defaults(fn=cmd_estimate)
 
     m = sub.add_parser("model", help="load and preprocess a model; print its summary")
     m.add_argument("model", help="mesh file")

@@ -64,12 +64,16 @@ class EstimatorConfig:
     discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
     alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
     time_limit: seconds for the search (the best scene found so far is returned); clutter: for
-    "d2p", search in C-PERCH mode.
+    "d2p", search in C-PERCH mode; max_edge_cost: successors dearer than this (at their grid pose,
+    before refinement) are dropped; null_cost: the cost of declaring an object not found (with
+    normalised costs, 1.0 is the cost of an object placed where nothing was observed);
+    min_support: a hypothesis is kept when at least this fraction of its camera-facing surface
+    samples found an observed surface point within half a grid step after refinement.
     """
 
     method: str = "cperch"
     w: float = 3.0
-    grid_step: float = 0.02
+    grid_step: float = 0.04
     yaw_step_deg: float = 22.5
     delta: float = 0.005
     alpha: float = 0.5
@@ -88,6 +92,9 @@ class EstimatorConfig:
     detection_radius: float = 0.05
     clutter: bool = True
     max_hypotheses: int = 60000
+    max_edge_cost: float = 1.5
+    null_cost: float = 1.0
+    min_support: float = 0.05
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -294,10 +301,12 @@ class Perch:
         pts = self.cam.backproject(sc.depth)[sc.depth > 0]
         self.cloud = ObservedCloud(self._to_table(pts))
         self._build_candidates()
-        self.refined: dict = {}
-        self.grid_cost: dict = {}
-        self.terms: dict = {}
+        self.refined: dict = {}  # (parent key, gid) -> refined table pose
+        self.batches: dict = {}  # parent key -> {model: (counts arrays, costs, residual)} of its expansion
+        self.null_cost: dict = {}  # (parent key, model) -> cost of its "not found" placement
+        self.terms: dict = {}  # (parent key, gid) -> counts of refined placements
         self.hypotheses_scored = 0
+        self.not_found: list[str] = []
 
     # -- geometry helpers ------------------------------------------------------------------
 
@@ -336,13 +345,44 @@ class Perch:
             if len(X) == 0:
                 raise InputError("objects", f"no hypothesis of {name} fits the observed points")
             Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)
+            hulls = np.concatenate(hulls)
+            if cfg.icp:
+                # Refine every grid hypothesis against the observation (Sec. 3.6.2), batched; drop
+                # those that found no observed surface to lock onto; keep one of each group that
+                # converged to the same place; then render the survivors.
+                motion, matches, facing = self.scorer.refine_poses(
+                    self.scene, name, self.T_ct @ Tt, np.stack([X, Y], 1), self.T_ct,
+                    max_dist=cfg.grid_step / 2, max_shift=cfg.grid_step / 2, max_turn=math.radians(cfg.yaw_step_deg) / 2,
+                )  # fmt: skip
+                alive = matches >= np.maximum(8, cfg.min_support * facing)
+                rests, X, Y, A, hulls, motion, matches = (v[alive] for v in (rests, X, Y, A, hulls, motion, matches))
+                moved = matches >= 10
+                dx, dy, dth = (np.where(moved, motion[:, k], 0.0) for k in range(3))
+                X, Y, A = X + dx, Y + dy, A + dth
+                cs, sn = np.cos(dth), np.sin(dth)
+                rel = hulls - np.stack([X - dx, Y - dy], 1)[:, None, :]
+                hulls = (
+                    np.stack(
+                        [cs[:, None] * rel[..., 0] - sn[:, None] * rel[..., 1], sn[:, None] * rel[..., 0] + cs[:, None] * rel[..., 1]], -1
+                    )
+                    + np.stack([X, Y], 1)[:, None, :]
+                )
+                key = np.stack(
+                    [rests, np.round(X / 0.01), np.round(Y / 0.01), np.round((A % (2 * np.pi)) / (math.radians(cfg.yaw_step_deg) / 4))], 1
+                )
+                _, first = np.unique(key, axis=0, return_index=True)
+                first = np.sort(first)
+                rests, X, Y, A, hulls = rests[first], X[first], Y[first], A[first], hulls[first]
+                Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)
+            if len(X) == 0:
+                raise InputError("objects", f"no hypothesis of {name} fits the observed points")
+            cid = self.scorer.add_candidates(self.scene, name, self.T_ct @ Tt)
             Tc = self.T_ct @ Tt
-            cid = self.scorer.add_candidates(self.scene, name, Tc)
             base = len(self.gid_of)
             self.gid_of += [(name, i) for i in range(len(X))]
             self.cand[name] = {
                 "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": Tc,
-                "hulls": np.concatenate(hulls), "base": base, "n": len(X),
+                "hulls": hulls, "base": base, "n": len(X),
             }  # fmt: skip
             total += len(X)
         if total > cfg.max_hypotheses:
@@ -350,14 +390,23 @@ class Perch:
                 "grid_step", f"{total} hypotheses exceed max_hypotheses={cfg.max_hypotheses}; use a coarser grid or a smaller region"
             )
         self.n_hypotheses = total
+        # One "not found" placement per model: the search can always complete a scene, an object
+        # that fits nowhere costing as much as the worst placement allowed.
+        self.null_gid = {}
+        for name in self.unique:
+            self.null_gid[name] = len(self.gid_of)
+            self.gid_of.append((name, -1))
         per_model = ", ".join(f"{n}: {c['n']}" for n, c in self.cand.items())
         self.say(f"{total} hypotheses rendered ({per_model}) [{time.perf_counter() - self.t0:.1f} s]")
 
     # -- states ----------------------------------------------------------------------------
 
     def placement(self, parent_key: frozenset, gid: int) -> tuple[str, np.ndarray, np.ndarray, bool]:
-        """(model, camera pose, table pose, refined?) of candidate gid added to parent_key."""
+        """(model, camera pose, table pose, refined?) of candidate gid added to parent_key (poses
+        None for a "not found" placement)."""
         name, i = self.gid_of[gid]
+        if i < 0:
+            return name, None, None, False
         r = self.refined.get((parent_key, gid))
         if r is not None:
             return name, self.T_ct @ r, r, True
@@ -368,7 +417,8 @@ class Perch:
         out, prefix = [], []
         for gid in state.gids:
             name, P, _, _ = self.placement(frozenset(prefix), gid)
-            out.append(Placement.of(name, P))
+            if P is not None:
+                out.append(Placement.of(name, P))
             prefix.append(gid)
         return out
 
@@ -396,6 +446,9 @@ class Perch:
         out, prefix = [], []
         for gid in state.gids:
             name, i = self.gid_of[gid]
+            if i < 0:
+                prefix.append(gid)
+                continue
             r = self.refined.get((frozenset(prefix), gid))
             c = self.cand[name]
             if r is None:
@@ -426,6 +479,7 @@ class Perch:
         residual = last and not cfg.clutter_mode
         polys = self._footprints(s)
         children, costs = [], []
+        batch = {}
         for name, n_left in self.remaining(s).items():
             if n_left <= 0:
                 continue
@@ -433,26 +487,47 @@ class Perch:
             res = self.scorer.score_candidates(c["cid"], parent, clutter=cfg.clutter_mode, residual=residual)
             self.hypotheses_scored += len(res)
             k = res.counts
+            cost = self.edge_costs(k, res.residual if residual else None)
             keep = k["n_visible"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
             keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
+            keep &= cost - (self.residual_part(res.residual) if residual else 0) <= cfg.max_edge_cost
             for poly in polys:
                 keep &= ~_overlaps(c["hulls"], poly, cfg.collision_tolerance)
-            cost = self.edge_costs(k, res.residual if residual else None)
-            idx = np.flatnonzero(keep)
-            for i in idx:
-                child = _State(s.gids + (c["base"] + int(i),))
-                children.append(child)
+            batch[name] = (k, cost, res.residual if residual else None)
+            base = c["base"]
+            for i in np.flatnonzero(keep).tolist():
+                children.append(_State(s.gids + (base + i,)))
                 costs.append(float(cost[i]))
-                self.grid_cost[(s.key, child.key)] = float(cost[i])
-                self.terms[(s.key, c["base"] + int(i))] = {kk: int(v[i]) for kk, v in k.items()} | (
-                    {"residual": int(res.residual[i])} if residual else {}
-                )
-        return Successors(children, costs, lazy=cfg.icp)
+            # "not found": explains nothing (and, last, leaves the parent's residual set unexplained)
+            null = cfg.null_cost
+            if residual and len(k["j_r"]):
+                null += float(self.residual_part(res.residual[:1] + k["res_explained"][:1])[0])
+            children.append(_State(s.gids + (self.null_gid[name],)))
+            costs.append(null)
+            self.null_cost[(s.key, name)] = null
+        self.batches[s.key] = batch
+        lazy = [cfg.icp and self.gid_of[ch.gids[-1]][1] >= 0 for ch in children]
+        return Successors(children, costs, lazy=lazy)
+
+    def residual_part(self, residual) -> np.ndarray:
+        res = np.asarray(residual, float)
+        return res / max(self.n_obs / self.K, 1.0) if self.cfg.normalize else res
+
+    def batch_terms(self, parent_key: frozenset, gid: int) -> tuple[dict, float]:
+        """(counts, grid cost) of candidate gid when its parent was expanded."""
+        name, i = self.gid_of[gid]
+        if i < 0:
+            return {}, self.null_cost.get((parent_key, name), self.cfg.null_cost)
+        k, cost, res = self.batches[parent_key][name]
+        t = {kk: int(v[i]) for kk, v in k.items()}
+        if res is not None:
+            t["residual"] = int(res[i])
+        return t, float(cost[i])
 
     def evaluate(self, parent: _State, child: _State) -> float:
         """The lazy edge's true cost: ICP-refine the new object, re-render, re-score; keep the better."""
         gid = child.gids[-1]
-        grid = self.grid_cost[(parent.key, child.key)]
+        _, grid = self.batch_terms(parent.key, gid)
         name, i = self.gid_of[gid]
         c = self.cand[name]
         pl = self.placements(parent)
@@ -498,8 +573,11 @@ class Perch:
     def h_overlap(self, s: _State) -> float:
         got, prefix = 0, []
         for gid in s.gids:
-            t = self.terms.get((frozenset(prefix), gid))
-            got += t["n_o"] if t else 0
+            key = frozenset(prefix)
+            t = self.terms.get((key, gid))
+            if t is None and key in self.batches:
+                t = self.batch_terms(key, gid)[0]
+            got += t.get("n_o", 0) if t else 0
             prefix.append(gid)
         return max(0.0, 1.0 - got / max(self.n_obs, 1))
 
@@ -529,7 +607,7 @@ class Perch:
                 if not s.gids:
                     return math.inf
                 name, i = self.gid_of[s.gids[-1]]
-                if name != label:
+                if name != label or i < 0:
                     return math.inf
                 c = self.cand[name]
                 dist = abs(c["x"][i] - p[0]) + abs(c["y"][i] - p[1])  # the 1-norm, as in the thesis
@@ -575,8 +653,7 @@ class Perch:
         cost = 0.0
         for gid in chosen:
             child = _State((gid,))
-            self.grid_cost.setdefault((root.key, child.key), succ.costs[[s.key for s in succ.states].index(child.key)])
-            cost += self.evaluate(root, child) if self.cfg.icp else self.grid_cost[(root.key, child.key)]
+            cost += self.evaluate(root, child) if self.cfg.icp else self.batch_terms(root.key, gid)[1]
         return chosen, cost
 
     def objects_of(self, gids, independent: bool = False) -> list[ObjectEstimate]:
@@ -585,8 +662,12 @@ class Perch:
             key = frozenset() if independent else frozenset(prefix)
             name, P, Tt, refined = self.placement(key, gid)
             _, i = self.gid_of[gid]
+            if i < 0:
+                self.not_found.append(name)
+                prefix.append(gid)
+                continue
             c = self.cand[name]
-            t = self.terms.get((key, gid), {})
+            t = self.terms.get((key, gid)) or (self.batch_terms(key, gid)[0] if key in self.batches else {})
             yaw = math.atan2(Tt[1, 0], Tt[0, 0]) - math.atan2(
                 self.unique[name].resting.transforms[c["rest"][i]][1, 0], self.unique[name].resting.transforms[c["rest"][i]][0, 0]
             )
@@ -663,7 +744,13 @@ def estimate(
     placements = [Placement.of(o.model, o.pose) for o in objs]
     ev = P.scorer.evaluate(P.scene, placements)
     depth = ev.pop("depth")
-    stats = dict(st, hypotheses=P.n_hypotheses, hypotheses_scored=P.hypotheses_scored, seconds=round(time.perf_counter() - t0, 3))
+    stats = dict(
+        st,
+        hypotheses=P.n_hypotheses,
+        hypotheses_scored=P.hypotheses_scored,
+        seconds=round(time.perf_counter() - t0, 3),
+        not_found=sorted(set(P.not_found)),
+    )
     return Result(
         objs,
         float(cost),

@@ -36,6 +36,7 @@ from perch_jax.camera import Camera
 from perch_jax.errors import InputError, NotFoundError
 from perch_jax.models import ObjectModel
 from perch_jax.observation import Observation, downsample, scoring_factor
+from perch_jax.refine import icp_planar, observed_normals, observed_table
 
 PAD = C.MAX_RADIUS
 MAX_HYPOTHESES = 1_000_000  # per request
@@ -155,6 +156,7 @@ class _Scene:
     exact: bool
     arrays: dict  # device: points (3, H+2P, W+2P), valid (H+2P, W+2P)
     n_observed: int
+    normals: dict  # device: "table" (H+2P, W+2P, 8) observed points, normals and validity for ICP
     roi: dict = dataclasses.field(default_factory=dict)  # model id -> sticky (h, w)
     parents: collections.OrderedDict = dataclasses.field(default_factory=collections.OrderedDict)
 
@@ -171,6 +173,7 @@ class Scorer:
         self._bank = None
         self._memo: collections.OrderedDict = collections.OrderedDict()
         self._cands: dict[str, dict] = {}
+        self._samples: dict = {}  # (model id, n) -> device surface samples and normals for ICP
         self._memo_bytes = 0
         self._lock = threading.RLock()
         self._ids = itertools.count(1)
@@ -259,9 +262,15 @@ class Scorer:
             "points": jnp.asarray(np.pad(pts, ((0, 0), (PAD, PAD), (PAD, PAD)))),
             "valid": jnp.asarray(np.pad(valid, PAD)),
         }
+        nrm, nok = observed_normals(pts, valid)
+        normals = {
+            "table": observed_table(
+                arrays["points"], jnp.asarray(np.pad(nrm, ((0, 0), (PAD, PAD), (PAD, PAD)))), jnp.asarray(np.pad(nok, PAD)), None
+            )
+        }
         handle = f"scene-{next(self._ids)}"
         with self._lock:
-            self._scenes[handle] = _Scene(handle, observation, cam, depth, delta, radius, exact, arrays, int(valid.sum()))
+            self._scenes[handle] = _Scene(handle, observation, cam, depth, delta, radius, exact, arrays, int(valid.sum()), normals)
         return handle
 
     def scene(self, handle: str) -> _Scene:
@@ -519,6 +528,99 @@ class Scorer:
             return ScoreResult(
                 counts, res, sc.n_observed, sc.exact, {"seconds": time.perf_counter() - t0, "device_calls": calls, "hypotheses": len(idx)}
             )
+
+    def refine_candidates(
+        self, cid: str, centres, camera_from_table, *, max_dist: float, max_shift: float, max_turn: float, iterations: int = 8
+    ):
+        """Batched planar ICP of a candidate set against its scene (see perch_jax.refine).
+
+        Args:
+          centres: (N, 2) table-frame x-y of each candidate's model origin.
+        Returns:
+          (N, 3) (dx, dy, dyaw) motions and (N,) correspondence counts.
+        """
+        with self._lock:
+            c = self.candidates(cid)
+            sc = self.scene(c["scene"])
+            intr = jnp.asarray(R.intrinsics_array(sc.camera))
+            limits = jnp.asarray(np.array([max_dist, max_shift, max_turn, 1e-6], np.float32))
+            T = jnp.asarray(np.asarray(camera_from_table, np.float32))
+            N = c["depth"].shape[0]
+            centres = np.asarray(centres, np.float32)
+            motion = np.zeros((N, 3), np.float32)
+            matches = np.zeros(N, np.int64)
+            for s0 in range(0, N, R.MAX_BATCH):
+                idx = np.arange(s0, min(N, s0 + R.MAX_BATCH))
+                nb = R.batch_bucket(len(idx))
+                pad = np.concatenate([idx, np.repeat(idx[:1], nb - len(idx))]) if nb > len(idx) else idx
+                pj = jnp.asarray(pad.astype(np.int32))
+                m, k = icp_planar(
+                    c["depth"][pj], c["origins"][pj], jnp.asarray(centres[pad]), T, sc.normals["table"], intr, limits,
+                    roi=c["roi"], iterations=iterations, pad=PAD,
+                )  # fmt: skip
+                motion[idx] = np.asarray(m)[: len(idx)]
+                matches[idx] = np.asarray(k)[: len(idx)]
+            return motion, matches
+
+    def refine_poses(
+        self,
+        handle: str,
+        model_id: str,
+        poses,
+        centres,
+        camera_from_table,
+        *,
+        max_dist: float,
+        max_shift: float,
+        max_turn: float,
+        iterations: int = 8,
+        samples: int = 400,
+    ):
+        """Batched planar ICP of a model's surface samples at many poses (see perch_jax.refine).
+
+        Returns (N, 3) (dx, dy, dyaw) motions, (N,) correspondence counts and (N,) samples facing
+        the camera.
+        """
+        from perch_jax.refine import icp_planar_points
+        from perch_jax.volume import _sample_surface
+
+        with self._lock:
+            sc = self.scene(handle)
+            m = self.model(model_id)
+            key = (model_id, samples)
+            if key not in self._samples:
+                pts, face = _sample_surface(m.mesh, samples, np.random.default_rng(0))
+                self._samples[key] = (jnp.asarray(pts.astype(np.float32)), jnp.asarray(m.mesh.face_normals[face].astype(np.float32)))
+            pm, nm = self._samples[key]
+            intr = jnp.asarray(R.intrinsics_array(sc.camera))
+            limits = jnp.asarray(np.array([max_dist, max_shift, max_turn, 1e-6], np.float32))
+            T = jnp.asarray(np.asarray(camera_from_table, np.float32))
+            P = np.asarray(poses, np.float32).reshape(-1, 4, 4)
+            centres = np.asarray(centres, np.float32)
+            N = len(P)
+            motion = np.zeros((N, 3), np.float32)
+            matches = np.zeros(N, np.int64)
+            facing = np.zeros(N, np.int64)
+            for s0 in range(0, N, R.MAX_BATCH):
+                idx = np.arange(s0, min(N, s0 + R.MAX_BATCH))
+                nb = R.batch_bucket(len(idx))
+                pad = np.concatenate([idx, np.repeat(idx[:1], nb - len(idx))]) if nb > len(idx) else idx
+                mo, k, f = icp_planar_points(
+                    pm,
+                    nm,
+                    jnp.asarray(P[pad]),
+                    jnp.asarray(centres[pad]),
+                    T,
+                    sc.normals["table"],
+                    intr,
+                    limits,
+                    iterations=iterations,
+                    pad=PAD,
+                )
+                motion[idx] = np.asarray(mo)[: len(idx)]
+                matches[idx] = np.asarray(k)[: len(idx)]
+                facing[idx] = np.asarray(f)[: len(idx)]
+            return motion, matches, facing
 
     def evaluate(self, handle: str, placements) -> dict:
         """Full explanation cost of a complete scene (Eq. 3.1): J_o, J_r and their point sets' sizes."""
