@@ -23,8 +23,18 @@ def model_points(model, n=MAX_POINTS) -> np.ndarray:
     return v
 
 
-def evaluate(bop_dir, results_csv, *, vsd: bool = True, split: str = "test", progress=None) -> tuple[dict, list]:
-    """Match estimates to ground truth and compute every metric. Returns (summary, matches)."""
+VISIB_GT_MIN = 0.1  # BOP's rule: ground-truth objects less visible than this are not targets
+
+
+def evaluate(
+    bop_dir, results_csv, *, vsd: bool = True, split: str = "test", visib_gt_min: float = VISIB_GT_MIN, progress=None
+) -> tuple[dict, list]:
+    """Match estimates to ground truth and compute every metric. Returns (summary, matches).
+
+    As in the BOP evaluation, only ground-truth objects at least ``visib_gt_min`` visible (where
+    scene_gt_info.json gives the visible fraction) are targets; estimates matched to the others
+    are neither hits nor misses.
+    """
     from perch_jax.render import render_full
 
     say = progress or (lambda s: None)
@@ -61,6 +71,8 @@ def evaluate(bop_dir, results_csv, *, vsd: bool = True, split: str = "test", pro
         depth = ds.depth(s, i) if vsd else None
         for gi, ej in M.match_image(gts, es, points):
             g = gts[gi]
+            if g.visib_fract is not None and g.visib_fract < visib_gt_min:
+                continue
             if ej is None:
                 matches.append(M.Match(s, i, g.obj_id, g.visib_fract, False, {}))
                 continue
@@ -84,6 +96,7 @@ def evaluate(bop_dir, results_csv, *, vsd: bool = True, split: str = "test", pro
     summary = M.recall_tables(matches, diam, width=cam.width if images else 640)
     summary["n_est"] = len(ests)
     summary["n_images"] = len(images)
+    summary["visib_gt_min"] = visib_gt_min
     if times:
         t = np.array([v for v in times.values() if v >= 0])
         if t.size:

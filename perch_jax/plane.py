@@ -168,7 +168,7 @@ def estimate_table(
         if n @ np.zeros(3) + d <= 0:  # the camera must be above a table
             continue
         if walls is None:  # walls beside the table stand on the floor: they are no support
-            walls = _walls(P, valid & ~inl, n, 0.4).reshape(-1)
+            walls = _walls(P, valid & ~inl, n, 0.4, wall_band=0.0).reshape(-1)
         # support: points standing on it, over its surface (x-y within its inliers' bounding box)
         h = allp @ n + d
         stand = vflat & ~walls & (h > 0.01) & (h < 0.3)
@@ -210,11 +210,23 @@ def estimate_table(
     return dataclasses.replace(table, footprint=hull)
 
 
-def _walls(P: np.ndarray, keep: np.ndarray, up: np.ndarray, min_extent: float, rounds: int = 5, seed: int = 0) -> np.ndarray:
+def _near_polygon(pts: np.ndarray, poly: np.ndarray, margin: float) -> np.ndarray:
+    """(N,) points inside the convex polygon or within ``margin`` of its boundary."""
+    inside = Delaunay(poly).find_simplex(pts) >= 0
+    a, b = poly, np.roll(poly, -1, 0)
+    d = b - a
+    t = np.clip(((pts[:, None, :] - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0, 1)
+    dist = np.linalg.norm(pts[:, None, :] - (a + t[..., None] * d), axis=-1).min(1)
+    return inside | (dist <= margin)
+
+
+def _walls(
+    P: np.ndarray, keep: np.ndarray, up: np.ndarray, min_extent: float, rounds: int = 5, seed: int = 0, wall_band: float = 0.025
+) -> np.ndarray:
     """(H, W) bool points on large vertical planes (walls, cupboard sides) among ``keep``.
 
     Vertical (normal within 15 degrees of horizontal), wider than ``min_extent`` and taller than
-    30 cm: larger than any object on a table, so an object's side is never taken for a wall.
+    30 cm: larger than any object on a table, so an object's side is not taken for a wall.
     """
     out = np.zeros(keep.shape, bool)
     seen = np.zeros(keep.size, bool)  # vertical planes examined (walls or objects' sides)
@@ -253,7 +265,10 @@ def _walls(P: np.ndarray, keep: np.ndarray, up: np.ndarray, min_extent: float, r
         height = float(np.ptp(allp[inl] @ up)) if inl.any() else 0.0
         seen |= inl
         if width >= min_extent and height >= 0.3:  # else an object's side: set aside, look on
-            out |= inl.reshape(keep.shape)
+            # a wall's far points scatter with the depth noise: take everything close to its plane
+            near = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(wall_band, 4 * depth_sigma(allp[:, 2])))
+            out |= near.reshape(keep.shape)
+            seen |= near
     return out
 
 
@@ -285,7 +300,7 @@ def preprocess(
     min_height: float | None = None,
     max_height: float = 0.5,
     margin: float = 0.02,
-    footprint_margin: float = 0.10,
+    footprint_margin: float | None = None,
     min_wall_extent: float = 0.4,
     min_points: int = 20,
 ) -> Preprocessed:
@@ -298,8 +313,9 @@ def preprocess(
       min_height: keep points at least this high (default: 3 sigma of the depth noise, >= 4 mm).
       max_height: drop points higher than this above the table (m).
       margin: grow the search region by this much around the object points (m).
-      footprint_margin: keep points up to this far outside the visible table's footprint (m): the
-        table continues under the objects that hide it.
+      footprint_margin: if given, drop points more than this far (m) outside the visible table's
+        footprint. Off by default: objects near the camera hide the table under them, and walls
+        beside the table are removed as walls.
       min_wall_extent: vertical planes wider than this (and 30 cm tall) are walls, not objects.
     """
     table = table or estimate_table(obs)
@@ -317,12 +333,8 @@ def preprocess(
     # Walls first, on everything above the table: the height cap would cut them into small pieces.
     keep = above & ~_walls(P, above, table.normal, min_wall_extent) & (h < max_height)
     Q = table.to_table(P)
-    if len(table.footprint) >= 3:
-        poly = table.footprint
-        c = poly.mean(0)
-        grown = c + (poly - c) * (1 + footprint_margin / max(np.linalg.norm(poly - c, axis=1).min(), 1e-6))
-        inside = Delaunay(grown).find_simplex(Q[..., :2].reshape(-1, 2)) >= 0
-        keep &= inside.reshape(keep.shape)
+    if footprint_margin is not None and len(table.footprint) >= 3:
+        keep &= _near_polygon(Q[..., :2].reshape(-1, 2), table.footprint, footprint_margin).reshape(keep.shape)
     if bounds is not None:
         b = np.asarray(bounds, float)
         if b.shape != (4,) or not (b[0] < b[1] and b[2] < b[3]):
