@@ -123,9 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--no-baseline", action="store_true", help="skip the baseline")
     b.set_defaults(fn=cmd_bench)
 
-    d = sub.add_parser("demo", help="the built-in demo on generated objects (no external data)")
+    d = sub.add_parser("demo", help="estimate a generated occluded scene end to end (no external data)")
     d.add_argument("--out", default="demo-out", help="output directory (default demo-out)")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=int, default=0, help="scene generator seed")
+    d.add_argument("--time-limit", type=float, default=20.0, help="search time limit (s)")
     d.set_defaults(fn=cmd_demo)
 
     s = sub.add_parser("synth", help="write a synthetic tabletop benchmark in BOP format")

@@ -1,9 +1,10 @@
-"""``perch-jax demo``: the built-in demo on generated objects; needs no external data or service.
+"""``perch-jax demo``: estimate a generated occluded scene end to end; needs no external data or service.
 
-It builds a tabletop scene from the project's own demo objects, renders it with a YCB-V-like
-camera, registers it with the scorer and scores, for every object, a grid of 3-DoF hypotheses on
-the table around the scene. It prints, per object, the best-scoring hypothesis against the truth
-and the scoring throughput, and writes ``observed.png`` and ``best.png`` (depth images).
+It writes a one-scene synthetic BOP dataset of the project's own demo objects (objects touching
+and hiding each other, an unmodelled clutter object, Kinect-like depth noise), runs C-PERCH on it
+exactly as ``perch-jax estimate`` would, prints every object's pose with its error against the
+truth (ADD-S, table x-y and yaw) and writes ``observed_vs_reconstructed.png``: the observed
+depth (objects on the table) beside the depth of the estimated scene.
 """
 
 from __future__ import annotations
@@ -15,96 +16,81 @@ import time
 
 import numpy as np
 
-from perch_jax.bench import YCBV_K
 
-
-def depth_png(depth: np.ndarray, path, vmin=None, vmax=None) -> None:
-    """Write a depth image as a colour PNG (turbo colormap; black = no depth)."""
+def depth_rgb(depth: np.ndarray, vmin=None, vmax=None) -> np.ndarray:
+    """(H, W, 3) uint8 colour image of a depth map (turbo colormap; black = no depth)."""
     from matplotlib import colormaps
-    from PIL import Image
 
     d = np.asarray(depth, float)
     valid = np.isfinite(d) & (d > 0)
     lo = vmin if vmin is not None else (d[valid].min() if valid.any() else 0)
     hi = vmax if vmax is not None else (d[valid].max() if valid.any() else 1)
-    x = np.clip((d - lo) / max(hi - lo, 1e-9), 0, 1)
+    x = np.clip((np.where(valid, d, lo) - lo) / max(hi - lo, 1e-9), 0, 1)
     rgb = (colormaps["turbo"](x)[..., :3] * 255).astype(np.uint8)
     rgb[~valid] = 0
-    Image.fromarray(rgb).save(path)
+    return rgb
+
+
+def depth_png(depth: np.ndarray, path, vmin=None, vmax=None) -> None:
+    """Write a depth image as a colour PNG (turbo colormap; black = no depth)."""
+    from PIL import Image
+
+    Image.fromarray(depth_rgb(depth, vmin, vmax)).save(path)
+
+
+def side_by_side_png(left: np.ndarray, right: np.ndarray, path) -> None:
+    """Two depth maps on one colour scale, side by side, with a 4-pixel white gap."""
+    from PIL import Image
+
+    both = np.concatenate([left[left > 0], right[np.isfinite(right) & (right > 0)]])
+    lo, hi = (both.min(), both.max()) if both.size else (0, 1)
+    gap = np.full((left.shape[0], 4, 3), 255, np.uint8)
+    Image.fromarray(np.concatenate([depth_rgb(left, lo, hi), gap, depth_rgb(right, lo, hi)], 1)).save(path)
 
 
 def main(args) -> int:
-    from perch_jax.camera import Camera
-    from perch_jax.models import cache_dir, load_model
-    from perch_jax.observation import make_observation
-    from perch_jax.render import render_full
-    from perch_jax.scorer import Placement, Scorer, ScoreRequest
-    from perch_jax.shapes import demo_symmetry, write_demo_objects
-    from perch_jax.table import camera_poses, look_at_table
+    from perch_jax import metrics as M
+    from perch_jax.bop import BopDataset
+    from perch_jax.estimate_cli import run_image
+    from perch_jax.evaluate import model_points
+    from perch_jax.perch import EstimatorConfig
+    from perch_jax.synth import SynthConfig, generate
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
-    names = ["box", "can", "mug"]
-    paths = write_demo_objects(cache_dir() / "demo-objects", names)
-    models = {n: load_model(paths[n], units="m", symmetry=demo_symmetry(n)) for n in names}
-    print(
-        f"models: {', '.join(f'{n} ({len(m.render.faces)} faces, {len(m.resting)} resting poses)' for n, m in models.items())}  [{time.perf_counter() - t0:.1f} s]"
-    )
-    cam = Camera(*YCBV_K, 640, 480)
-    T_ct = look_at_table(0.75, 45.0)
-    truth = {"box": (0, -0.09, 0.06, 0.4), "can": (0, 0.02, -0.05, 0.0), "mug": (0, 0.11, 0.03, 2.2)}
-    depth = np.full((cam.height, cam.width), np.inf, np.float32)
-    true_pose = {}
-    for n, (k, x, y, yaw) in truth.items():
-        P = camera_poses(T_ct, models[n].resting.transforms, k, x, y, yaw)[0]
-        true_pose[n] = P
-        d = render_full(models[n].render.meshlets, P[None], cam)[0]
-        depth = np.minimum(depth, np.where(d > 0, d, np.inf))
-    depth[~np.isfinite(depth)] = 0
-    noisy = np.where(depth > 0, depth + rng.normal(0, 0.0015, depth.shape), 0).astype(np.float32)
-    obs = make_observation(noisy, cam)
-    scorer = Scorer()
-    for m in models.values():
-        scorer.add_model(m)
-    scene = scorer.add_scene(obs)
-    print(f"scene: {cam.width}x{cam.height} observed, scored at {scorer.scoring_camera(scene).width}x{scorer.scoring_camera(scene).height}")
-    xs = np.arange(-0.2, 0.2001, 0.02)
-    ys = np.arange(-0.14, 0.14001, 0.02)
-    yaws = np.radians(np.arange(0, 360, 22.5))
-    best = {}
-    total, t_score = 0, 0.0
-    print(f"{'object':8s} {'hypotheses':>10s} {'best cost':>9s} {'truth cost':>10s} {'error xy (cm)':>13s} {'error yaw (deg)':>15s}")
-    for n, m in models.items():
-        K, X, Y, A = np.meshgrid(np.arange(len(m.resting)), xs, ys, yaws, indexing="ij")
-        P = camera_poses(T_ct, m.resting.transforms, K, X, Y, A)
-        t = time.perf_counter()
-        res = scorer.score(ScoreRequest(scene, n, P, clutter=True))
-        t_score += time.perf_counter() - t
-        total += len(P)
-        cost = res.cost(alpha=0.5, normalize=True)
-        i = int(np.argmin(cost))
-        truth_cost = scorer.score(ScoreRequest(scene, n, true_pose[n][None], clutter=True)).cost(alpha=0.5, normalize=True)[0]
-        k, x, y, yaw = truth[n]
-        period = m.symmetry.yaw_period(m.resting.transforms[K.reshape(-1)[i]])
-        dyaw = abs((A.reshape(-1)[i] - yaw + math.pi) % (2 * math.pi) - math.pi)
-        if period == 0:
-            dyaw = 0.0
-        elif period < 2 * math.pi:
-            dyaw = abs((A.reshape(-1)[i] - yaw + period / 2) % period - period / 2)
-        dxy = math.hypot(X.reshape(-1)[i] - x, Y.reshape(-1)[i] - y)
-        best[n] = P[i]
-        print(f"{n:8s} {len(P):10d} {cost[i]:9.3f} {truth_cost:10.3f} {dxy * 100:13.1f} {math.degrees(dyaw):15.1f}")
-    print(f"scored {total} hypotheses in {t_score:.2f} s ({total / t_score:.0f} hypotheses/s, compilation included)")
-    recon = scorer.compose(scene, [Placement.of(n, P) for n, P in best.items()])
-    sd = scorer.scoring_depth(scene)
-    lo, hi = sd[sd > 0].min(), sd[sd > 0].max()
-    depth_png(sd, out / "observed.png", lo, hi)
-    depth_png(np.where(np.isfinite(recon), recon, 0), out / "best.png", lo, hi)
-    ev = scorer.evaluate(scene, [Placement.of(n, P) for n, P in best.items()])
-    print(f"best single-object hypotheses together: J_o = {ev['j_o']}, J_r = {ev['j_r']} of {ev['n_observed']} observed points")
-    print(f"wrote {out / 'observed.png'} and {out / 'best.png'}  [{time.perf_counter() - t0:.1f} s]")
+    say = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    data = out / "scene"
+    generate(data, SynthConfig(scenes=1, objects=(4, 4), clutter=(1, 1), models="demo", seed=args.seed, wall_probability=0.0))
+    ds = BopDataset(data)
+    gts = ds.ground_truth(1, 0)
+    info = ds.models_info()
+    print(f"scene: {len(gts)} demo objects and 1 unmodelled clutter object, Kinect-like noise  [{time.perf_counter() - t0:.1f} s]")
+    ids = [g.obj_id for g in gts]
+    cfg = EstimatorConfig(method="cperch", time_limit=args.time_limit)
+    res, ests, dt = run_image(ds, 1, 0, ids, cfg, progress=say)
+    print(f"C-PERCH: {res.status}, cost {res.cost:.3f} (within {res.bound:g}x of the best over the hypotheses), {dt:.1f} s")
+    names = {oid: ds.load_model(oid).name for oid in set(ids)}
+    by_model = {o.model: o for o in res.objects}
+    print(f"{'object':8s} {'visible':>7s} {'ADD-S (mm)':>10s} {'/ diameter':>10s} {'x-y (mm)':>8s} {'yaw (deg)':>9s}  correct")
+    n_ok = 0
+    for g in gts:
+        name = names[g.obj_id]
+        o = by_model.get(name)
+        vis = f"{g.visib_fract:.2f}" if g.visib_fract is not None else "?"
+        if o is None:
+            print(f"{name:8s} {vis:>7s} {'not found':>10s}")
+            continue
+        mi = info[g.obj_id]
+        e = M.adds(model_points(ds.load_model(g.obj_id)), o.pose, g.pose)
+        dxy, dyaw = M.table_errors(o.pose, g.pose, res.camera_from_table, mi.symmetry)
+        ok = e < 0.1 * mi.diameter
+        n_ok += ok
+        print(f"{name:8s} {vis:>7s} {e * 1000:10.1f} {e / mi.diameter:10.3f} {dxy * 1000:8.1f} {math.degrees(dyaw):9.1f}  {'yes' if ok else 'no'}")
+    print(f"{n_ok} of {len(gts)} objects within ADD-S < 0.1 diameter")
+    path = out / "observed_vs_reconstructed.png"
+    side_by_side_png(res.observed, res.depth, path)
+    print(f"wrote {path} (left: observed object points, right: the estimated scene)  [{time.perf_counter() - t0:.1f} s]")
     return 0
 
 

@@ -42,7 +42,7 @@ from perch_jax.scorer import Placement, Scorer, ScoreRequest
 from perch_jax.search import Limits, Successors, improved_mha_star
 from perch_jax.table import check_rigid, table_poses
 
-METHODS = ("perch", "cperch", "d2p", "greedy")
+METHODS = ("perch", "cperch", "d2p", "greedy", "bficp")
 HULL_VERTICES = 24
 
 
@@ -59,7 +59,9 @@ class Detection:
 class EstimatorConfig:
     """Estimator settings (defaults follow the thesis where it gives them).
 
-    method: "perch", "cperch" (clutter mode), "d2p" (PERCH guided by ``detections``), "greedy".
+    method: "perch", "cperch" (clutter mode), "d2p" (PERCH guided by ``detections``), and the
+    baselines "greedy" (best single-object pose per object) and "bficp" (brute-force ICP without
+    rendering, Sec. 3.6.3).
     w: suboptimality bound of Focal-MHA*. grid_step: x-y discretisation (m); yaw_step_deg: yaw
     discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
     alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
@@ -114,7 +116,7 @@ class EstimatorConfig:
 
     @property
     def clutter_mode(self) -> bool:
-        return self.method == "cperch" or (self.method in ("d2p", "greedy") and self.clutter)
+        return self.method == "cperch" or (self.method in ("d2p", "greedy", "bficp") and self.clutter)
 
 
 @dataclasses.dataclass
@@ -206,6 +208,38 @@ class _State:
         return f"State{self.gids}"
 
 
+def _scatter(values: np.ndarray, idx: np.ndarray, n: int) -> np.ndarray:
+    """(n,) values at idx (an increasing subset), zeros elsewhere."""
+    if len(idx) == n:
+        return np.asarray(values)
+    out = np.zeros(n, np.asarray(values).dtype)
+    out[idx] = values
+    return out
+
+
+def _yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> float:
+    """The declared symmetry's yaw period in a resting pose, if it holds about the model origin.
+
+    A symmetry is declared about an axis through the model origin; many meshes are not centred
+    on their symmetry axis (YCB-Video's sugar box is off by 6 mm), and then turning by the period
+    about the origin moves the object. Such a period is not used (all yaws are searched): the
+    surface turned by the period must lie within ``tol`` (95th percentile) of the original.
+    Continuous symmetry (one yaw) is kept: an off-centre axis is then only a shift, which the
+    x-y grid and ICP absorb.
+    """
+    period = model.symmetry.yaw_period(rest_T[:3, :3])
+    if not 0 < period < 2 * math.pi - 1e-9:
+        return period
+    from perch_jax.volume import _sample_surface
+
+    pts, _ = _sample_surface(model.mesh, 2000, np.random.default_rng(0))
+    p = pts @ rest_T[:3, :3].T
+    c, sn = math.cos(period), math.sin(period)
+    q = p @ np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]]).T
+    d, _ = cKDTree(p).query(q)
+    return period if float(np.percentile(d, 95)) <= tol else 2 * math.pi
+
+
 def _hulls(model: ObjectModel, rest_T: np.ndarray, yaws: np.ndarray) -> np.ndarray:
     """(len(yaws), HULL_VERTICES, 2) footprint polygons (table x-y, model origin at 0)."""
     v = model.mesh.vertices @ rest_T[:3, :3].T + rest_T[:3, 3]
@@ -235,15 +269,31 @@ def _overlaps(polys: np.ndarray, other: np.ndarray, tol: float) -> np.ndarray:
     na = na / np.maximum(la, 1e-12)
     nb = nb / np.maximum(lb, 1e-12)
     # axes of each polygon: project both polygons, look for a gap wider than -tol (overlap < tol)
-    pa = np.einsum("nvk,nak->nva", polys, na)  # (N, V, V axes)
-    pb = np.einsum("wk,nak->nwa", other, na)  # (N, V2, V axes)
+    # (broadcast products, not einsum: these are tiny contractions that einsum runs slowly)
+    pa = polys[..., 0][:, :, None] * na[..., 0][:, None, :] + polys[..., 1][:, :, None] * na[..., 1][:, None, :]  # (N, V, V axes)
+    pb = other[:, 0][None, :, None] * na[..., 0][:, None, :] + other[:, 1][None, :, None] * na[..., 1][:, None, :]  # (N, V2, V axes)
     sep_a = (pa.max(1) < pb.min(1) + tol) | (pb.max(1) < pa.min(1) + tol)
     sep_a &= la[..., 0] > 1e-12
-    qa = np.einsum("nvk,ak->nva", polys, nb)  # (N, V, V2 axes)
+    qa = polys @ nb.T  # (N, V, V2 axes)
     qb = other @ nb.T  # (V2, V2 axes)
     sep_b = (qa.max(1) < qb.min(0) + tol) | (qb.max(0) < qa.min(1) + tol)
     sep_b &= (lb[:, 0] > 1e-12)[None, :]
     return ~(sep_a.any(1) | sep_b.any(1))
+
+
+def _colliding(hulls: np.ndarray, centres: np.ndarray, radii: np.ndarray, polys: list, tol: float) -> np.ndarray:
+    """(N,) whether each footprint in (N, V, 2) overlaps any of ``polys`` by more than tol.
+
+    A bounding-disc test first: only the few footprints near a placed object get the exact test.
+    """
+    out = np.zeros(len(hulls), bool)
+    for poly in polys:
+        pc = poly.mean(0)
+        pr = float(np.linalg.norm(poly - pc, axis=1).max())
+        near = np.flatnonzero(np.linalg.norm(centres - pc, axis=1) < radii + pr - tol)
+        if near.size:
+            out[near] |= _overlaps(hulls[near], poly, tol)
+    return out
 
 
 class Perch:
@@ -327,7 +377,7 @@ class Perch:
         for name, m in self.unique.items():
             rests, X, Y, A, hulls = [], [], [], [], []
             for k, T in enumerate(m.resting.transforms):
-                period = m.symmetry.yaw_period(T[:3, :3])
+                period = _yaw_period(m, T)
                 yaws = np.array([0.0]) if period == 0 else np.arange(0, period - 1e-9, math.radians(cfg.yaw_step_deg))
                 fp = _hulls(m, T, np.array([0.0]))[0]
                 radius = float(np.linalg.norm(fp, axis=1).max())
@@ -353,6 +403,7 @@ class Perch:
                 motion, matches, facing = self.scorer.refine_poses(
                     self.scene, name, self.T_ct @ Tt, np.stack([X, Y], 1), self.T_ct,
                     max_dist=cfg.grid_step / 2, max_shift=cfg.grid_step / 2, max_turn=math.radians(cfg.yaw_step_deg) / 2,
+                    iterations=cfg.icp_iterations,
                 )  # fmt: skip
                 alive = matches >= np.maximum(8, cfg.min_support * facing)
                 rests, X, Y, A, hulls, motion, matches = (v[alive] for v in (rests, X, Y, A, hulls, motion, matches))
@@ -380,9 +431,11 @@ class Perch:
             Tc = self.T_ct @ Tt
             base = len(self.gid_of)
             self.gid_of += [(name, i) for i in range(len(X))]
+            hc = hulls.mean(1)
             self.cand[name] = {
                 "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": Tc,
-                "hulls": hulls, "base": base, "n": len(X),
+                "hulls": hulls, "hull_centre": hc, "hull_radius": np.linalg.norm(hulls - hc[:, None], axis=-1).max(1),
+                "base": base, "n": len(X),
             }  # fmt: skip
             total += len(X)
         if total > cfg.max_hypotheses:
@@ -484,24 +537,28 @@ class Perch:
             if n_left <= 0:
                 continue
             c = self.cand[name]
-            res = self.scorer.score_candidates(c["cid"], parent, clutter=cfg.clutter_mode, residual=residual)
+            # footprints colliding with a placed object are pruned before they are scored
+            free = np.flatnonzero(~_colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance))
+            idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
+            res = self.scorer.score_candidates(c["cid"], parent, None if len(idx) == c["n"] else idx, clutter=cfg.clutter_mode, residual=residual)
             self.hypotheses_scored += len(res)
-            k = res.counts
-            cost = self.edge_costs(k, res.residual if residual else None)
-            keep = k["n_visible"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
+            k = {kk: _scatter(v, idx, c["n"]) for kk, v in res.counts.items()}
+            rr = _scatter(res.residual, idx, c["n"]) if residual else None
+            cost = self.edge_costs(k, rr)
+            keep = np.zeros(c["n"], bool)
+            keep[free] = True
+            keep &= k["n_visible"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
             keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
-            keep &= cost - (self.residual_part(res.residual) if residual else 0) <= cfg.max_edge_cost
-            for poly in polys:
-                keep &= ~_overlaps(c["hulls"], poly, cfg.collision_tolerance)
-            batch[name] = (k, cost, res.residual if residual else None)
+            keep &= cost - (self.residual_part(rr) if residual else 0) <= cfg.max_edge_cost
+            batch[name] = (k, cost, rr)
             base = c["base"]
             for i in np.flatnonzero(keep).tolist():
                 children.append(_State(s.gids + (base + i,)))
                 costs.append(float(cost[i]))
             # "not found": explains nothing (and, last, leaves the parent's residual set unexplained)
             null = cfg.null_cost
-            if residual and len(k["j_r"]):
-                null += float(self.residual_part(res.residual[:1] + k["res_explained"][:1])[0])
+            if residual:
+                null += float(self.residual_part(res.residual[:1] + res.counts["res_explained"][:1])[0])
             children.append(_State(s.gids + (self.null_gid[name],)))
             costs.append(null)
             self.null_cost[(s.key, name)] = null
@@ -656,6 +713,47 @@ class Perch:
             cost += self.evaluate(root, child) if self.cfg.icp else self.batch_terms(root.key, gid)[1]
         return chosen, cost
 
+    def bf_icp(self, samples: int = 400, max_orders: int = 720):
+        """Brute force ICP without rendering (BFw/oR, Sec. 3.6.3), the thesis's ICP baseline.
+
+        Every grid hypothesis, locally ICP-aligned (the candidate sets already are), is scored by
+        its ICP fitness: the mean squared distance (truncated at half a grid step) from the whole
+        model's surface samples to the observed cloud, with no rendering, so no reasoning about
+        self- or inter-object occlusion. Objects are placed in turn at their fittest location not
+        taken by an earlier one; every ordering of the K objects is tried (up to ``max_orders``)
+        and the ordering with the lowest total fitness wins. Returns (gids, total fitness).
+        """
+        import itertools
+
+        from perch_jax.volume import _sample_surface
+
+        tau = self.cfg.grid_step / 2
+        tree = cKDTree(self.cloud.points)
+        fit = {}
+        for name, c in self.cand.items():
+            pts, _ = _sample_surface(self.unique[name].mesh, samples, np.random.default_rng(0))
+            P = np.einsum("nij,sj->nsi", c["table"][:, :3, :3], pts) + c["table"][:, None, :3, 3]
+            d, _ = tree.query(P.reshape(-1, 3), distance_upper_bound=tau, workers=-1)
+            fit[name] = np.minimum(d, tau).reshape(len(P), samples).__pow__(2).mean(1) / tau**2
+        rank = {n: np.argsort(f, kind="stable") for n, f in fit.items()}
+        best, best_cost = None, math.inf
+        for order in itertools.islice(dict.fromkeys(itertools.permutations([m.name for m in self.models])), max_orders):
+            chosen, polys, total = [], [], 0.0
+            for name in order:
+                c = self.cand[name]
+                for i in rank[name]:
+                    if not any(_overlaps(c["hulls"][i][None], p, self.cfg.collision_tolerance)[0] for p in polys):
+                        chosen.append(c["base"] + int(i))
+                        polys.append(c["hulls"][i])
+                        total += float(fit[name][i])
+                        break
+                else:
+                    chosen.append(self.null_gid[name])
+                    total += 1.0
+            if total < best_cost:
+                best, best_cost = chosen, total
+        return best, best_cost
+
     def objects_of(self, gids, independent: bool = False) -> list[ObjectEstimate]:
         out, prefix = [], []
         for gid in gids:
@@ -714,8 +812,8 @@ def estimate(
     P = Perch(observation, objects, cfg, camera_from_table=camera_from_table, mask=mask, bounds=bounds, scorer=scorer, progress=progress)
     say = P.say
     particles = []
-    if cfg.method == "greedy":
-        gids, cost = P.greedy(cfg.alpha)
+    if cfg.method in ("greedy", "bficp"):
+        gids, cost = P.greedy(cfg.alpha) if cfg.method == "greedy" else P.bf_icp()
         objs = P.objects_of(gids, independent=True)
         status, bound, st = "solved", math.inf, {}
     else:

@@ -88,7 +88,7 @@ def icp_planar(depth, origins, centres, T_ct, scene, intr, limits, *, roi, itera
       centres: (B, 2) float32 table-frame x-y of each hypothesis's model origin (turn centre).
       T_ct: (4, 4) float32 camera-from-table.
       scene: (H+2p, W+2p, 8) float32 from :func:`observed_table`.
-      intr: (4,) fx, fy, cx, cy; limits: (4,) max_dist (m), max_shift (m), max_turn (rad), damping.
+      intr: (4,) fx, fy, cx, cy; limits: (4,) max_dist (m), max_shift (m, per axis), max_turn (rad), damping.
       roi: static (h, w); iterations: static; pad: static padding of the scene arrays; stride: use
         every stride-th rendered pixel along each axis.
     Returns:
@@ -143,9 +143,8 @@ def icp_planar(depth, origins, centres, T_ct, scene, intr, limits, *, roi, itera
             A = jnp.stack([jnp.stack([jnp.sum(wgt * J[a] * J[b]) for b in range(3)]) for a in range(3)]) + damp * jnp.eye(3)
             g = jnp.stack([jnp.sum(wgt * J[a] * r) for a in range(3)])
             new = m - _solve3(A, g)
-            shift = jnp.sqrt(new[0] ** 2 + new[1] ** 2)
-            scale = jnp.minimum(1.0, max_shift / jnp.maximum(shift, 1e-9))
-            new = jnp.stack([new[0] * scale, new[1] * scale, jnp.clip(new[2], -max_turn, max_turn)])
+            # each axis within half a grid step: the refined pose stays in its grid cell
+            new = jnp.stack([jnp.clip(new[0], -max_shift, max_shift), jnp.clip(new[1], -max_shift, max_shift), jnp.clip(new[2], -max_turn, max_turn)])
             return new, jnp.sum(close).astype(jnp.int32)
 
         m, counts = jax.lax.scan(step, jnp.zeros(3, jnp.float32), None, length=iterations)
@@ -216,9 +215,8 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
             A = jnp.stack([jnp.stack([jnp.sum(wgt * J[a] * J[b]) for b in range(3)]) for a in range(3)]) + damp * jnp.eye(3)
             g = jnp.stack([jnp.sum(wgt * J[a] * r) for a in range(3)])
             new = m - _solve3(A, g)
-            shift = jnp.sqrt(new[0] ** 2 + new[1] ** 2)
-            scale = jnp.minimum(1.0, max_shift / jnp.maximum(shift, 1e-9))
-            new = jnp.stack([new[0] * scale, new[1] * scale, jnp.clip(new[2], -max_turn, max_turn)])
+            # each axis within half a grid step: the refined pose stays in its grid cell
+            new = jnp.stack([jnp.clip(new[0], -max_shift, max_shift), jnp.clip(new[1], -max_shift, max_shift), jnp.clip(new[2], -max_turn, max_turn)])
             return new, jnp.sum(close).astype(jnp.int32)
 
         m, counts = jax.lax.scan(step, jnp.zeros(3, jnp.float32), None, length=iterations)

@@ -213,11 +213,21 @@ def place(items: list[_Item], rng, gap_mm=(0.0, 8.0), region=0.35, view=None, al
     return placed
 
 
+ROOM_EDGE = 0.08  # room surfaces are split into triangles no longer than this (m)
+
+
 def _box_item(name, extents, centre) -> tuple[trimesh.Trimesh, np.ndarray]:
-    m = trimesh.creation.box(extents=extents)
+    """A room box (table top, floor) finely triangulated: the renderer skips triangles with a vertex
+    behind the camera, which for a two-triangle table top seen from above it would be."""
+    m = _fine(trimesh.creation.box(extents=extents))
     T = np.eye(4)
     T[:3, 3] = centre
     return m, T
+
+
+def _fine(m: trimesh.Trimesh) -> trimesh.Trimesh:
+    v, f = trimesh.remesh.subdivide_to_size(m.vertices, m.faces, max_edge=ROOM_EDGE, max_iter=12)
+    return trimesh.Trimesh(v, f, process=False)
 
 
 def render_scene(cam: Camera, T_ct: np.ndarray, parts):
@@ -321,7 +331,7 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
             away /= np.linalg.norm(away)
             c = centre + away * (max(table_size[:2]) / 2 + rng.uniform(0.05, 0.3))
             yaw = math.atan2(away[1], away[0])
-            w = trimesh.creation.box(extents=(0.05, 2.5, 1.8))
+            w = _fine(trimesh.creation.box(extents=(0.05, 2.5, 1.8)))
             Tw = yaw_matrix(yaw)
             Tw[:3, 3] = (c[0], c[1], 0.2)
             room.append((w, Tw))
