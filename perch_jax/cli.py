@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="estimate a generated occluded scene end to end (no external data)")
     d.add_argument("--out", default="demo-out", help="output directory (default demo-out)")
     d.add_argument("--seed", type=int, default=0, help="scene generator seed")
-    d.add_argument("--time-limit", type=float, default=20.0, help="search time limit (s)")
+    d.add_argument("--time-limit", type=float, default=60.0, help="time limit (s) for the estimate, compilation included")
     d.set_defaults(fn=cmd_demo)
 
     s = sub.add_parser("synth", help="write a synthetic tabletop benchmark in BOP format")
@@ -156,7 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--clutter", type=float, help="C-PERCH clutter penalty alpha (implies --method cperch for perch)")
     x.add_argument("--w", type=float, default=3.0, help="suboptimality bound of the search (default 3)")
     x.add_argument("--time-limit", type=float, default=30.0, help="seconds (default 30)")
-    x.add_argument("--method", default="cperch", choices=["perch", "cperch", "d2p", "greedy"])
+    x.add_argument("--method", default="cperch", choices=["perch", "cperch", "d2p", "greedy", "bficp"])
     x.add_argument("--detections", help="JSON list of {label, box: [x0, y0, x1, y1], confidence} for d2p")
     x.add_argument("--grid-step", type=float, default=0.04, help="x-y discretisation in metres (default 0.04)")
     x.add_argument("--yaw-step", type=float, default=22.5, help="yaw discretisation in degrees (default 22.5)")

@@ -66,7 +66,12 @@ def main(args) -> int:
         p = pathlib.Path(args.detections)
         if not p.exists():
             raise InputError("detections", f"no such file: {p}")
-        detections = json.loads(p.read_text())
+        try:
+            detections = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise InputError("detections", f"{p} is not valid JSON: {e}") from None
+        if not isinstance(detections, list) or not all(isinstance(d, dict) and {"label", "box"} <= set(d) for d in detections):
+            raise InputError("detections", "expected a JSON list of {label, box: [x0, y0, x1, y1], confidence}")
     cfg = EstimatorConfig(
         method=args.method, w=args.w, time_limit=args.time_limit, alpha=args.clutter if args.clutter is not None else 0.5,
         detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step,

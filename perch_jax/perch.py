@@ -55,6 +55,21 @@ class Detection:
     confidence: float = 1.0
 
 
+def _detection(d) -> Detection:
+    if isinstance(d, Detection):
+        det = d
+    else:
+        try:
+            det = Detection(str(d["label"]), tuple(float(v) for v in d["box"]), float(d.get("confidence", 1.0)))
+        except (KeyError, TypeError, ValueError, AttributeError):
+            raise InputError("detections", f"expected {{label, box: [x0, y0, x1, y1], confidence}}, got {d!r}") from None
+    if len(det.box) != 4 or not all(math.isfinite(v) for v in det.box) or not (det.box[0] < det.box[2] and det.box[1] < det.box[3]):
+        raise InputError("detections.box", f"expected [x0, y0, x1, y1] with x0 < x1 and y0 < y1, got {det.box}")
+    if not 0 <= det.confidence <= 1:
+        raise InputError("detections.confidence", f"must be in [0, 1], got {det.confidence}")
+    return det
+
+
 @dataclasses.dataclass
 class EstimatorConfig:
     """Estimator settings (defaults follow the thesis where it gives them).
@@ -647,7 +662,7 @@ class Perch:
         P = full.camera.backproject(full.depth)
         valid = full.depth > 0
         for d in cfg.detections:
-            det = d if isinstance(d, Detection) else Detection(**d)
+            det = _detection(d)
             if det.confidence < cfg.detection_threshold:
                 continue
             if det.label not in self.unique:

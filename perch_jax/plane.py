@@ -225,8 +225,9 @@ def _walls(
 ) -> np.ndarray:
     """(H, W) bool points on large vertical planes (walls, cupboard sides) among ``keep``.
 
-    Vertical (normal within 15 degrees of horizontal), wider than ``min_extent`` and taller than
-    30 cm: larger than any object on a table, so an object's side is not taken for a wall.
+    Vertical (normal within 15 degrees of horizontal), its largest connected patch wider than
+    ``min_extent`` and taller than 30 cm, or 1.5 times as wide (the image may show only its foot):
+    larger than any object on a table, so an object's side is not taken for a wall.
     """
     out = np.zeros(keep.shape, bool)
     seen = np.zeros(keep.size, bool)  # vertical planes examined (walls or objects' sides)
@@ -261,12 +262,28 @@ def _walls(
         inl = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(3 * depth_sigma(allp[:, 2]), 0.006))
         horiz = np.cross(up, n)
         horiz /= max(np.linalg.norm(horiz), 1e-9)
-        width = float(np.ptp(allp[inl] @ horiz)) if inl.any() else 0.0
-        height = float(np.ptp(allp[inl] @ up)) if inl.any() else 0.0
         seen |= inl
-        if width >= min_extent and height >= 0.3:  # else an object's side: set aside, look on
-            # a wall's far points scatter with the depth noise: take everything close to its plane
+        # Measured on the largest connected patch of inliers: a plane that slices through several
+        # objects has many small patches, a wall one large one. Extents between the 2nd and 98th
+        # percentiles, so that stray points do not make a patch look wide.
+        lab, n_lab = ndimage.label(ndimage.binary_closing(inl.reshape(keep.shape), np.ones((3, 3))) & inl.reshape(keep.shape), np.ones((3, 3)))
+        if n_lab == 0:
+            continue
+        sizes = np.bincount(lab.reshape(-1))[1:]
+        big = (lab == 1 + int(np.argmax(sizes))).reshape(-1)
+        if big.sum() < 10:
+            continue
+        width = float(np.subtract(*np.percentile(allp[big] @ horiz, [98, 2])))
+        height = float(np.subtract(*np.percentile(allp[big] @ up, [98, 2])))
+        # a wall: wide and tall, or very wide (the image may show only its foot); else an object's
+        # side: set aside, look on
+        if (width >= min_extent and height >= 0.3) or (width >= 1.5 * min_extent and height >= 0.03):
+            # a wall's far points scatter with the depth noise: take what is close to its plane and
+            # connected to the patch
             near = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(wall_band, 4 * depth_sigma(allp[:, 2])))
+            nl, _ = ndimage.label(near.reshape(keep.shape), np.ones((3, 3)))
+            ids = np.unique(nl.reshape(-1)[big & near])
+            near &= np.isin(nl.reshape(-1), ids[ids > 0])
             out |= near.reshape(keep.shape)
             seen |= near
     return out

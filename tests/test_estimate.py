@@ -46,13 +46,13 @@ def _estimate(scene, **kw):
     from perch_jax import EstimatorConfig, estimate
 
     ds, gts, models = scene
-    cfg = EstimatorConfig(**({"time_limit": 60.0} | kw))
+    cfg = EstimatorConfig(**({"time_limit": 60.0} | kw))  # generous: a cold CI machine compiles first
     return estimate(ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg)
 
 
 @pytest.fixture(scope="module")
 def cperch(scene):
-    return _estimate(scene, method="cperch")
+    return _estimate(scene, method="cperch", time_limit=None)  # search until the bound is proven
 
 
 def test_cperch_finds_every_object(scene, cperch):
