@@ -17,7 +17,8 @@
 4. Focal-MHA* (Improved MHA*, Alg. 8) with the zero anchor heuristic and the inadmissible
    h_depth and h_overlap (Sec. 3.4.2), plus one heuristic per detection for D2P (Eq. 5.1), finds a
    goal (all K objects placed) whose cost is within w of the best explanation over the grid
-   hypotheses, or the best one found when the time limit is hit.
+   hypotheses, or the best one found when the time limit is hit (if none, a scene completed
+   depth first from the root).
 
 C-PERCH's pose uncertainty (Eq. 4.7) comes from sweeping alpha: each distinct solution becomes a
 pose particle weighted by the prior mass of the alphas that produced it.
@@ -169,7 +170,8 @@ class Result:
     """What ``estimate`` returns.
 
     status: "solved" (within the bound), "time_limit"/"expansion_limit" (best found so far), or
-    "fallback" (the search found no complete scene in time: the greedy answer is returned).
+    "fallback" (the search found no complete scene in time: one completed depth first, see
+    ``Perch.dive``, is returned).
     bound: proven factor cost <= bound * best cost over the grid hypotheses (inf when unknown).
     """
 
@@ -698,6 +700,30 @@ class Perch:
         hs = [self.h_depth, self.h_overlap] + (self.detection_heuristics() if cfg.method == "d2p" else [])
         return improved_mha_star(self, None, hs, w=cfg.w, variant="focal", limits=Limits(time=time_limit, expansions=cfg.max_expansions))
 
+    def dive(self, alpha: float, deadline: float | None = None, beam: int = 3):
+        """Complete a scene depth first: from the root, add the cheapest successor each time.
+
+        The cheapest ``beam`` successors of a state get their true (lazily refined) cost and the
+        best is taken, so the dive reasons about occlusion like the tree search but explores one
+        path. It gives an answer when the search found no complete scene in its time. Returns
+        (gids, cost).
+        """
+        self.alpha = alpha
+        s, g = self.start, 0.0
+        while not self.is_goal(s):
+            succ = self.successors(s)
+            order = np.argsort(succ.costs, kind="stable")[:beam]
+            best, best_c = None, math.inf
+            for j in order:
+                child = succ.states[j]
+                c = succ.costs[j]
+                if succ.lazy[j] and (deadline is None or time.perf_counter() < deadline):
+                    c = self.evaluate(s, child)
+                if c < best_c:
+                    best, best_c = child, c
+            s, g = best, g + best_c
+        return s.gids, g
+
     def greedy(self, alpha: float):
         """The best single-object pose per object, no tree search (PERCH 2.0's fast mode), + ICP."""
         self.alpha = alpha
@@ -834,7 +860,8 @@ def estimate(
     else:
         alphas = list(cfg.alpha_sweep) if cfg.alpha_sweep and cfg.clutter_mode else [cfg.alpha]
         runs = []
-        left = None if cfg.time_limit is None else max(0.5, cfg.time_limit - (time.perf_counter() - t0))
+        # 90 % of what is left to the search; the rest for a dive if it finds no complete scene
+        left = None if cfg.time_limit is None else max(0.5, 0.9 * (cfg.time_limit - (time.perf_counter() - t0)))
         for a in alphas:
             res = P.search(a, None if left is None else left / len(alphas))
             say(
@@ -844,10 +871,11 @@ def estimate(
         a, res = min(runs, key=lambda r: (r[0] != cfg.alpha, r[1].cost))
         st = res.stats.as_dict()
         if res.goal is None:
-            say("no complete scene within the limits: falling back to the greedy answer")
-            gids, cost = P.greedy(cfg.alpha)
-            objs = P.objects_of(gids, independent=True)
-            status, bound = "fallback", math.inf
+            say("no complete scene within the limits: completing one depth first")
+            gids, cost = P.dive(cfg.alpha, None if cfg.time_limit is None else t0 + cfg.time_limit)
+            objs = P.objects_of(gids)
+            lb = res.lower_bound
+            status, bound = "fallback", (cost / lb if lb > 0 and math.isfinite(lb) else math.inf)
         else:
             gids = res.goal.gids
             objs = P.objects_of(gids)
