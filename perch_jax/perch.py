@@ -438,8 +438,10 @@ class Perch:
                 key = np.stack(
                     [rests, np.round(X / 0.01), np.round(Y / 0.01), np.round((A % (2 * np.pi)) / (math.radians(cfg.yaw_step_deg) / 4))], 1
                 )
-                _, first = np.unique(key, axis=0, return_index=True)
-                first = np.sort(first)
+                # of each group, keep the hypothesis with the most correspondences (the best fit)
+                by_fit = np.argsort(-matches, kind="stable")
+                _, first = np.unique(key[by_fit], axis=0, return_index=True)
+                first = np.sort(by_fit[first])
                 rests, X, Y, A, hulls = rests[first], X[first], Y[first], A[first], hulls[first]
                 Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)
             if len(X) == 0:
