@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test bench bench-quick lint clean
+.PHONY: install demo test bench bench-quick bench-estimation bench-tiles lint clean
 
 install: $(STAMP)
 
@@ -26,8 +26,19 @@ bench: install
 bench-quick: install
 	$(BIN)/perch-jax bench --quick
 
+# The estimation benchmark of BENCHMARKS.md (about 45 minutes on 2 cores; needs ../shared/ycbv).
+bench-estimation: install
+	$(BIN)/perch-jax synth --out bench-out/synth30 --scenes 30 --models ycbv --seed 1
+	for m in cperch greedy perch bficp; do \
+	  $(BIN)/python benchmarks/estimation.py --bop bench-out/synth30 --method $$m \
+	    --out bench-out/$$m.csv --json bench-out/$$m.json || exit 1; done
+
+# Thesis Fig. 8.5 on 7x7 sliding tiles (about 20 minutes).
+bench-tiles: install
+	$(BIN)/python benchmarks/sliding_tiles.py --n 7 --instances 10 --time 10
+
 lint: install
 	$(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) demo-out .pytest_cache
+	rm -rf $(VENV) demo-out bench-out .pytest_cache

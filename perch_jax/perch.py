@@ -872,12 +872,16 @@ def estimate(
             runs.append((a, res))
         a, res = min(runs, key=lambda r: (r[0] != cfg.alpha, r[1].cost))
         st = res.stats.as_dict()
-        if res.goal is None:
-            say("no complete scene within the limits: completing one depth first")
-            gids, cost = P.dive(cfg.alpha, None if cfg.time_limit is None else t0 + cfg.time_limit)
+        dived = None
+        if res.status != "solved":  # out of time: a scene completed depth first may be better
+            dived = P.dive(a, None if cfg.time_limit is None else t0 + cfg.time_limit)
+            say(f"depth-first completion: cost {dived[1]:.4f} [{time.perf_counter() - t0:.1f} s]")
+        if dived is not None and (res.goal is None or dived[1] < res.cost):
+            gids, cost = dived
             objs = P.objects_of(gids)
             lb = res.lower_bound
-            status, bound = "fallback", (cost / lb if lb > 0 and math.isfinite(lb) else math.inf)
+            status = "fallback" if res.goal is None else res.status
+            bound = cost / lb if lb > 0 and math.isfinite(lb) else math.inf
         else:
             gids = res.goal.gids
             objs = P.objects_of(gids)
