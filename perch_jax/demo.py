@@ -86,7 +86,9 @@ def main(args) -> int:
         dxy, dyaw = M.table_errors(o.pose, g.pose, res.camera_from_table, mi.symmetry)
         ok = e < 0.1 * mi.diameter
         n_ok += ok
-        print(f"{name:8s} {vis:>7s} {e * 1000:10.1f} {e / mi.diameter:10.3f} {dxy * 1000:8.1f} {math.degrees(dyaw):9.1f}  {'yes' if ok else 'no'}")
+        print(
+            f"{name:8s} {vis:>7s} {e * 1000:10.1f} {e / mi.diameter:10.3f} {dxy * 1000:8.1f} {math.degrees(dyaw):9.1f}  {'yes' if ok else 'no'}"
+        )
     print(f"{n_ok} of {len(gts)} objects within ADD-S < 0.1 diameter")
     path = out / "observed_vs_reconstructed.png"
     side_by_side_png(res.observed, res.depth, path)

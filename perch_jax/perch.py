@@ -559,7 +559,9 @@ class Perch:
             # footprints colliding with a placed object are pruned before they are scored
             free = np.flatnonzero(~_colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance))
             idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
-            res = self.scorer.score_candidates(c["cid"], parent, None if len(idx) == c["n"] else idx, clutter=cfg.clutter_mode, residual=residual)
+            res = self.scorer.score_candidates(
+                c["cid"], parent, None if len(idx) == c["n"] else idx, clutter=cfg.clutter_mode, residual=residual
+            )
             self.hypotheses_scored += len(res)
             k = {kk: _scatter(v, idx, c["n"]) for kk, v in res.counts.items()}
             rr = _scatter(res.residual, idx, c["n"]) if residual else None

@@ -266,7 +266,9 @@ def _walls(
         # Measured on the largest connected patch of inliers: a plane that slices through several
         # objects has many small patches, a wall one large one. Extents between the 2nd and 98th
         # percentiles, so that stray points do not make a patch look wide.
-        lab, n_lab = ndimage.label(ndimage.binary_closing(inl.reshape(keep.shape), np.ones((3, 3))) & inl.reshape(keep.shape), np.ones((3, 3)))
+        lab, n_lab = ndimage.label(
+            ndimage.binary_closing(inl.reshape(keep.shape), np.ones((3, 3))) & inl.reshape(keep.shape), np.ones((3, 3))
+        )
         if n_lab == 0:
             continue
         sizes = np.bincount(lab.reshape(-1))[1:]

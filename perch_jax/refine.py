@@ -144,7 +144,9 @@ def icp_planar(depth, origins, centres, T_ct, scene, intr, limits, *, roi, itera
             g = jnp.stack([jnp.sum(wgt * J[a] * r) for a in range(3)])
             new = m - _solve3(A, g)
             # each axis within half a grid step: the refined pose stays in its grid cell
-            new = jnp.stack([jnp.clip(new[0], -max_shift, max_shift), jnp.clip(new[1], -max_shift, max_shift), jnp.clip(new[2], -max_turn, max_turn)])
+            new = jnp.stack(
+                [jnp.clip(new[0], -max_shift, max_shift), jnp.clip(new[1], -max_shift, max_shift), jnp.clip(new[2], -max_turn, max_turn)]
+            )
             return new, jnp.sum(close).astype(jnp.int32)
 
         m, counts = jax.lax.scan(step, jnp.zeros(3, jnp.float32), None, length=iterations)
@@ -216,7 +218,9 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
             g = jnp.stack([jnp.sum(wgt * J[a] * r) for a in range(3)])
             new = m - _solve3(A, g)
             # each axis within half a grid step: the refined pose stays in its grid cell
-            new = jnp.stack([jnp.clip(new[0], -max_shift, max_shift), jnp.clip(new[1], -max_shift, max_shift), jnp.clip(new[2], -max_turn, max_turn)])
+            new = jnp.stack(
+                [jnp.clip(new[0], -max_shift, max_shift), jnp.clip(new[1], -max_shift, max_shift), jnp.clip(new[2], -max_turn, max_turn)]
+            )
             return new, jnp.sum(close).astype(jnp.int32)
 
         m, counts = jax.lax.scan(step, jnp.zeros(3, jnp.float32), None, length=iterations)

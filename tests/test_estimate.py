@@ -123,7 +123,7 @@ def test_search_bound_against_exhaustive_tree(scene):
 
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts[:2]]
-    cfg = EstimatorConfig(method="cperch", grid_step=0.06, yaw_step_deg=45, icp=False, time_limit=None)
+    cfg = EstimatorConfig(method="cperch", grid_step=0.08, yaw_step_deg=45, icp=False, time_limit=None, max_edge_cost=1.1)
     P = Perch(ds.observation(1, 0), objs, cfg)
     P.alpha = cfg.alpha
     best, stack, seen = math.inf, [(P.start, 0.0)], 0
@@ -135,7 +135,7 @@ def test_search_bound_against_exhaustive_tree(scene):
         succ = P.successors(s)
         seen += len(succ.states)
         stack += [(c, g + k) for c, k in zip(succ.states, succ.costs)]
-    assert seen > 20 and math.isfinite(best)
+    assert seen > 50 and math.isfinite(best)
     for w in (1.0, 3.0):
         cfg.w = w
         res = P.search(cfg.alpha, None)
@@ -154,7 +154,12 @@ def test_estimate_rejects_bad_input(scene):
         estimate(obs, [], EstimatorConfig())
     with pytest.raises(InputError, match="objects"):
         estimate(obs, ["not a model"], EstimatorConfig())
-    for field, kw in [("method", {"method": "magic"}), ("w", {"w": 0.5}), ("grid_step", {"grid_step": 5.0}), ("time_limit", {"time_limit": -1})]:
+    for field, kw in [
+        ("method", {"method": "magic"}),
+        ("w", {"w": 0.5}),
+        ("grid_step", {"grid_step": 5.0}),
+        ("time_limit", {"time_limit": -1}),
+    ]:
         with pytest.raises(InputError, match=field):
             estimate(obs, [models[gts[0].obj_id]], EstimatorConfig(**kw))
 
@@ -165,7 +170,9 @@ def test_estimate_cli_writes_bop_results(scene, tmp_path, capsys):
     ds, gts, models = scene
     ids = ",".join(str(g.obj_id) for g in gts)
     out = tmp_path / "r.csv"
-    rc = main(["estimate", "--bop", str(ds.root), "--scene-id", "1", "--im-id", "0", "--obj-ids", ids, "--out", str(out), "--method", "greedy"])
+    rc = main(
+        ["estimate", "--bop", str(ds.root), "--scene-id", "1", "--im-id", "0", "--obj-ids", ids, "--out", str(out), "--method", "greedy"]
+    )
     assert rc == 0
     est = read_results(out)
     assert {e.obj_id for e in est} <= {g.obj_id for g in gts} and len(est) >= 2
