@@ -9,6 +9,7 @@ depth (objects on the table) beside the depth of the estimated scene.
 
 from __future__ import annotations
 
+import json
 import math
 import pathlib
 import sys
@@ -70,13 +71,15 @@ def main(args) -> int:
     cfg = EstimatorConfig(method="cperch", time_limit=args.time_limit)
     res, ests, dt = run_image(ds, 1, 0, ids, cfg, progress=say)
     print(f"C-PERCH: {res.status}, cost {res.cost:.3f} (within {res.bound:g}x of the best over the hypotheses), {dt:.1f} s")
+    raw = json.loads((data / "models" / "models_info.json").read_text())
     names = {oid: ds.load_model(oid).name for oid in set(ids)}
+    label = {oid: raw.get(str(oid), {}).get("name", names[oid]) for oid in set(ids)}
     by_model = {o.model: o for o in res.objects}
     print(f"{'object':8s} {'visible':>7s} {'ADD-S (mm)':>10s} {'/ diameter':>10s} {'x-y (mm)':>8s} {'yaw (deg)':>9s}  correct")
     n_ok = 0
     for g in gts:
-        name = names[g.obj_id]
-        o = by_model.get(name)
+        name = label[g.obj_id]
+        o = by_model.get(names[g.obj_id])
         vis = f"{g.visib_fract:.2f}" if g.visib_fract is not None else "?"
         if o is None:
             print(f"{name:8s} {vis:>7s} {'not found':>10s}")
