@@ -779,7 +779,7 @@ class Perch:
             pts, _ = _sample_surface(self.unique[name].mesh, samples, np.random.default_rng(0))
             P = np.einsum("nij,sj->nsi", c["table"][:, :3, :3], pts) + c["table"][:, None, :3, 3]
             d, _ = tree.query(P.reshape(-1, 3), distance_upper_bound=tau, workers=-1)
-            fit[name] = np.minimum(d, tau).reshape(len(P), samples).__pow__(2).mean(1) / tau**2
+            fit[name] = (np.minimum(d, tau).reshape(len(P), samples) ** 2).mean(1) / tau**2
         rank = {n: np.argsort(f, kind="stable") for n, f in fit.items()}
         best, best_cost = None, math.inf
         for order in itertools.islice(dict.fromkeys(itertools.permutations([m.name for m in self.models])), max_orders):

@@ -3,14 +3,15 @@
 PERCH places objects on a coarse grid and compensates by refining each placement with ICP
 restricted to half the grid step (thesis Sec. 3.6.2). Refining every hypothesis one at a time on
 the host is too slow for thousands of them, so this module refines a whole batch at once with
-projective data association (as in KinectFusion): each rendered point of a hypothesis is moved
+projective data association (as in KinectFusion): each camera-facing surface sample of a
+hypothesis is moved
 by the current estimate, projected into the observed image, and paired with the observed point at
 that pixel when they are closer than ``max_dist``; a planar motion (dx, dy, dyaw about the
 object's vertical axis) then minimises the point-to-plane distances to the observed surface
 (observed normals from the depth image), by Gauss-Newton with damping. The motion is clamped to
 half a grid step and half a yaw step.
 
-Shapes: B hypotheses with (h, w) ROI renders; the observed arrays are (3, H, W) padded like the
+Shapes: B hypotheses of N model surface samples; the observed arrays are padded like the
 scorer's scene arrays.
 """
 
@@ -79,82 +80,6 @@ def observed_table(scene_pts, scene_nrm, scene_ok, T_ct):
     )
 
 
-@functools.partial(jax.jit, static_argnames=("roi", "iterations", "pad", "stride"))
-def icp_planar(depth, origins, centres, T_ct, scene, intr, limits, *, roi, iterations, pad, stride=2):
-    """Refine B hypotheses by planar projective point-to-plane ICP.
-
-    Args:
-      depth: (B, h, w) float32 ROI renders (inf = not covered); origins: (B, 2) int32 ROI origins.
-      centres: (B, 2) float32 table-frame x-y of each hypothesis's model origin (turn centre).
-      T_ct: (4, 4) float32 camera-from-table.
-      scene: (H+2p, W+2p, 8) float32 from :func:`observed_table`.
-      intr: (4,) fx, fy, cx, cy; limits: (4,) max_dist (m), max_shift (m, per axis), max_turn (rad), damping.
-      roi: static (h, w); iterations: static; pad: static padding of the scene arrays; stride: use
-        every stride-th rendered pixel along each axis.
-    Returns:
-      motion: (B, 3) float32 (dx, dy, dyaw): turn about the centre by dyaw, then shift by (dx, dy).
-      matches: (B,) int32 correspondences in the last iteration.
-    """
-    h, w = roi
-    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
-    max_dist, max_shift, max_turn, damp = limits[0], limits[1], limits[2], limits[3]
-    R, t = T_ct[:3, :3], T_ct[:3, 3]  # camera-from-table
-    Hs, Ws = scene.shape[0] - 2 * pad, scene.shape[1] - 2 * pad
-    flat = scene.reshape(-1, 8)
-    Wp = scene.shape[1]
-
-    def one(D, org, c):
-        D = D[::stride, ::stride]
-        ii = (org[0] + jnp.arange(0, h, stride)).astype(jnp.float32)[:, None]
-        jj = (org[1] + jnp.arange(0, w, stride)).astype(jnp.float32)[None, :]
-        ok0 = jnp.isfinite(D)
-        Dz = jnp.where(ok0, D, 0.0)
-        px, py, pz = Dz * (jj - cx) / fx, Dz * (ii - cy) / fy, Dz
-        # to the table frame: p_t = R^T (p - t)
-        dxc, dyc, dzc = px - t[0], py - t[1], pz - t[2]
-        tx = R[0, 0] * dxc + R[1, 0] * dyc + R[2, 0] * dzc
-        ty = R[0, 1] * dxc + R[1, 1] * dyc + R[2, 1] * dzc
-        tz = R[0, 2] * dxc + R[1, 2] * dyc + R[2, 2] * dzc
-        rx, ry = tx - c[0], ty - c[1]
-
-        def step(m, _):
-            dx, dy, th = m[0], m[1], m[2]
-            cs, sn = jnp.cos(th), jnp.sin(th)
-            qx = cs * rx - sn * ry + c[0] + dx
-            qy = sn * rx + cs * ry + c[1] + dy
-            # back to the camera frame: q_c = R q_t + t
-            cxq = R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * tz + t[0]
-            cyq = R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * tz + t[1]
-            czq = R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * tz + t[2]
-            zs = jnp.where(czq > 1e-3, czq, 1.0)
-            u = jnp.round(fx * cxq / zs + cx).astype(jnp.int32)
-            v = jnp.round(fy * cyq / zs + cy).astype(jnp.int32)
-            inb = ok0 & (czq > 1e-3) & (u >= 0) & (u < Ws) & (v >= 0) & (v < Hs)
-            o = flat[(jnp.clip(v, 0, Hs - 1) + pad) * Wp + jnp.clip(u, 0, Ws - 1) + pad]  # (h', w', 8)
-            ex, ey, ez = cxq - o[..., 0], cyq - o[..., 1], czq - o[..., 2]
-            nx, ny, nz = o[..., 3], o[..., 4], o[..., 5]
-            close = inb & (o[..., 6] > 0.5) & (ex * ex + ey * ey + ez * ez < max_dist * max_dist)
-            r = ex * nx + ey * ny + ez * nz  # point-to-plane residual
-            ntx = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz  # table-frame normal (R^T n)
-            nty = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
-            jt = ntx * (-(sn * rx + cs * ry)) + nty * (cs * rx - sn * ry)
-            wgt = close.astype(jnp.float32)
-            J = (ntx, nty, jt)
-            A = jnp.stack([jnp.stack([jnp.sum(wgt * J[a] * J[b]) for b in range(3)]) for a in range(3)]) + damp * jnp.eye(3)
-            g = jnp.stack([jnp.sum(wgt * J[a] * r) for a in range(3)])
-            new = m - _solve3(A, g)
-            # each axis within half a grid step: the refined pose stays in its grid cell
-            new = jnp.stack(
-                [jnp.clip(new[0], -max_shift, max_shift), jnp.clip(new[1], -max_shift, max_shift), jnp.clip(new[2], -max_turn, max_turn)]
-            )
-            return new, jnp.sum(close).astype(jnp.int32)
-
-        m, counts = jax.lax.scan(step, jnp.zeros(3, jnp.float32), None, length=iterations)
-        return m, counts[-1]
-
-    return jax.vmap(one)(depth, origins, centres)
-
-
 @functools.partial(jax.jit, static_argnames=("iterations", "pad"))
 def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *, iterations, pad):
     """Planar projective point-to-plane ICP of model surface samples, no rendering needed.
@@ -165,7 +90,10 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
     Args:
       pts_m, nrm_m: (N, 3) float32 model-frame surface samples and their outward normals.
       poses: (B, 4, 4) float32 camera-from-model of the hypotheses; centres: (B, 2) table x-y of
-        their model origins; T_ct, scene, intr, limits: as in :func:`icp_planar`.
+        their model origins (the turn centres).
+      T_ct: (4, 4) float32 camera-from-table; scene: (H+2p, W+2p, 8) float32 from
+        :func:`observed_table`; intr: (4,) fx, fy, cx, cy; limits: (4,) max_dist (m), max_shift
+        (m, per axis), max_turn (rad), damping; iterations, pad: static.
     Returns:
       motion: (B, 3) (dx, dy, dyaw); matches: (B,) int32 correspondences; facing: (B,) int32
       samples facing the camera.

@@ -36,7 +36,7 @@ from perch_jax.camera import Camera
 from perch_jax.errors import InputError, NotFoundError
 from perch_jax.models import ObjectModel
 from perch_jax.observation import Observation, downsample, scoring_factor
-from perch_jax.refine import icp_planar, observed_normals, observed_table
+from perch_jax.refine import observed_normals, observed_table
 
 PAD = C.MAX_RADIUS
 MAX_HYPOTHESES = 1_000_000  # per request
@@ -528,39 +528,6 @@ class Scorer:
             return ScoreResult(
                 counts, res, sc.n_observed, sc.exact, {"seconds": time.perf_counter() - t0, "device_calls": calls, "hypotheses": len(idx)}
             )
-
-    def refine_candidates(
-        self, cid: str, centres, camera_from_table, *, max_dist: float, max_shift: float, max_turn: float, iterations: int = 8
-    ):
-        """Batched planar ICP of a candidate set against its scene (see perch_jax.refine).
-
-        Args:
-          centres: (N, 2) table-frame x-y of each candidate's model origin.
-        Returns:
-          (N, 3) (dx, dy, dyaw) motions and (N,) correspondence counts.
-        """
-        with self._lock:
-            c = self.candidates(cid)
-            sc = self.scene(c["scene"])
-            intr = jnp.asarray(R.intrinsics_array(sc.camera))
-            limits = jnp.asarray(np.array([max_dist, max_shift, max_turn, 1e-6], np.float32))
-            T = jnp.asarray(np.asarray(camera_from_table, np.float32))
-            N = c["depth"].shape[0]
-            centres = np.asarray(centres, np.float32)
-            motion = np.zeros((N, 3), np.float32)
-            matches = np.zeros(N, np.int64)
-            for s0 in range(0, N, R.MAX_BATCH):
-                idx = np.arange(s0, min(N, s0 + R.MAX_BATCH))
-                nb = R.batch_bucket(len(idx))
-                pad = np.concatenate([idx, np.repeat(idx[:1], nb - len(idx))]) if nb > len(idx) else idx
-                pj = jnp.asarray(pad.astype(np.int32))
-                m, k = icp_planar(
-                    c["depth"][pj], c["origins"][pj], jnp.asarray(centres[pad]), T, sc.normals["table"], intr, limits,
-                    roi=c["roi"], iterations=iterations, pad=PAD,
-                )  # fmt: skip
-                motion[idx] = np.asarray(m)[: len(idx)]
-                matches[idx] = np.asarray(k)[: len(idx)]
-            return motion, matches
 
     def refine_poses(
         self,

@@ -7,7 +7,7 @@ not put back), which keeps the bound and saves work.
 
 from __future__ import annotations
 
-from perch_jax.search.core import INF, Clock, Graph, Incumbent, Limits, Queue, Result, Stats, finish
+from perch_jax.search.core import Clock, Graph, Incumbent, Limits, Queue, Result, Stats, expand_children, finish
 
 
 def astar(problem, h=None, *, w: float = 1.0, limits: Limits | None = None, callback=None) -> Result:
@@ -56,16 +56,9 @@ def astar(problem, h=None, *, w: float = 1.0, limits: Limits | None = None, call
             continue
         closed.add(s)
         G.count_expansion(s, stats)
-        succ = problem.successors(s)
-        for child, c, lz in zip(succ.states, succ.costs, succ.lazy_flags()):
-            stats.generated += 1
-            if c == INF:
-                continue
-            if G.relax(s, child, c, lz):
-                if not lz and problem.is_goal(child):
-                    inc.offer(G, child)
-                if child in closed:
-                    if w > 1:
-                        continue  # no re-expansions
-                    closed.discard(child)
-                open_.push(child, key(child))
+        for child in expand_children(problem, G, stats, s, inc):
+            if child in closed:
+                if w > 1:
+                    continue  # no re-expansions
+                closed.discard(child)
+            open_.push(child, key(child))

@@ -251,6 +251,22 @@ class Incumbent:
             self.callback(cost, path)
 
 
+def expand_children(problem, G, stats, s, inc) -> list:
+    """Generate s's successors as one batch, relax their edges, offer settled goals to the
+    incumbent; returns the children whose g improved."""
+    succ = problem.successors(s)
+    out = []
+    for child, c, lz in zip(succ.states, succ.costs, succ.lazy_flags()):
+        stats.generated += 1
+        if c == INF:
+            continue
+        if G.relax(s, child, c, lz):
+            if not lz and problem.is_goal(child):
+                inc.offer(G, child)
+            out.append(child)
+    return out
+
+
 def finish(status, graph, inc, stats, clock, bound, lower) -> Result:
     stats.seconds = clock.elapsed()
     lower = min(lower, inc.cost)  # the optimum may be the incumbent itself

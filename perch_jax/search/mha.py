@@ -23,7 +23,7 @@ from __future__ import annotations
 import heapq
 import itertools
 
-from perch_jax.search.core import INF, Clock, Graph, Incumbent, Limits, Queue, Result, Stats, finish
+from perch_jax.search.core import INF, Clock, Graph, Incumbent, Limits, Queue, Result, Stats, expand_children, finish
 
 VARIANTS = ("plus", "focal", "unconstrained")
 RANKS = ("greedy", "calibrated", "additive")
@@ -40,20 +40,6 @@ def memoize(f):
         return v
 
     return g
-
-
-def _expand_children(problem, G, stats, s, inc):
-    succ = problem.successors(s)
-    out = []
-    for child, c, lz in zip(succ.states, succ.costs, succ.lazy_flags()):
-        stats.generated += 1
-        if c == INF:
-            continue
-        if G.relax(s, child, c, lz):
-            if not lz and problem.is_goal(child):
-                inc.offer(G, child)
-            out.append(child)
-    return out
 
 
 def mha_star(problem, h, hs, *, w1: float = 1.0, w2: float = 1.0, limits: Limits | None = None, callback=None) -> Result:
@@ -92,7 +78,7 @@ def mha_star(problem, h, hs, *, w1: float = 1.0, w2: float = 1.0, limits: Limits
             inc.offer(G, s)
             return True
         G.count_expansion(s, stats)
-        for child in _expand_children(problem, G, stats, s, inc):
+        for child in expand_children(problem, G, stats, s, inc):
             _insert(child)
         (closed_anchor if i == 0 else closed_inad).add(s)
         return True
@@ -238,7 +224,7 @@ def improved_mha_star(
             inc.offer(G, s)
             return
         G.count_expansion(s, stats)
-        for child in _expand_children(problem, G, stats, s, inc):
+        for child in expand_children(problem, G, stats, s, inc):
             insert(child)
         (closed_a if anchor else closed_u).add(s)
 
