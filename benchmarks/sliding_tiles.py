@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from perch_jax.search import Limits, astar, improved_mha_star, mha_star
-from perch_jax.search.tiles import inadmissible_heuristics, random_instance
+from perch_jax.search.tiles import database_heuristics, random_instance
 
 
 def main():
@@ -29,34 +29,46 @@ def main():
     p.add_argument("--time", type=float, default=10.0)
     p.add_argument("--scales", default="1,5,10,100")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None, help="scramble: random-walk length (default 60 n^2)")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     scales = [float(x) for x in a.scales.split(",")]
     w2 = min(2.0, math.sqrt(a.w))
     w1 = a.w / w2
-    solved = {("wastar", 1.0): 0}
+    solved = {("wastar", 1.0): 0, ("wastar w1", 1.0): 0}
     solved.update({(alg, s): 0 for s in scales for alg in ("mha", "mha++", "mha++ g+h")})
     t0 = time.time()
     for k in range(a.instances):
-        rng = np.random.default_rng(a.seed * 1000 + k)
-        P = random_instance(a.n, rng)
+        P = random_instance(a.n, np.random.default_rng(a.seed * 1000 + k), steps=a.steps)
         lim = Limits(time=a.time)
-        r = astar(P, P.h, w=a.w, limits=lim)
-        solved[("wastar", 1.0)] += r.solved
+        solved[("wastar", 1.0)] += astar(P, P.h, w=a.w, limits=lim).solved
+        solved[("wastar w1", 1.0)] += astar(P, P.h, w=w1, limits=lim).solved
         for s in scales:
             # Original MHA*: its key g + w1 * h_i should be g + scale * (w1 h0(s, tc) + k(tc)).
-            hs1 = [lambda x, f=f: f(x) / w1 for f in inadmissible_heuristics(P, np.random.default_rng(k), w=w1, scale=s)]
-            hsw = inadmissible_heuristics(P, np.random.default_rng(k), w=a.w, scale=s)
-            solved[("mha", s)] += mha_star(P, P.h, hs1, w1=w1, w2=w2, limits=lim).solved
-            solved[("mha++", s)] += improved_mha_star(P, P.h, hsw, w=a.w, variant="plus", rank="greedy", limits=lim).solved
-            solved[("mha++ g+h", s)] += improved_mha_star(P, P.h, hsw, w=a.w, variant="plus", rank="additive", limits=lim).solved
-        print(f"instance {k + 1}/{a.instances}: {time.time() - t0:.0f} s", flush=True)
+            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=w1, scale=s)
+            solved[("mha", s)] += mha_star(Q, h0, [lambda x, f=f: f(x) / w1 for f in hs], w1=w1, w2=w2, limits=lim).solved
+            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=a.w, scale=s)
+            solved[("mha++", s)] += improved_mha_star(Q, h0, hs, w=a.w, variant="plus", rank="greedy", limits=lim).solved
+            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=a.w, scale=s)
+            solved[("mha++ g+h", s)] += improved_mha_star(Q, h0, hs, w=a.w, variant="plus", rank="additive", limits=lim).solved
+        print(f"instance {k + 1}/{a.instances}: {time.time() - t0:.0f} s {solved}", flush=True)
     rows = {f"x{s:g}": {k: solved[(k, s)] for k in ("mha", "mha++", "mha++ g+h")} for s in scales}
-    out = {"n": a.n, "instances": a.instances, "w": a.w, "time_limit_s": a.time, "wastar": solved[("wastar", 1.0)], "solved": rows}
+    out = {
+        "n": a.n,
+        "instances": a.instances,
+        "w": a.w,
+        "time_limit_s": a.time,
+        "steps": a.steps,
+        "wastar": solved[("wastar", 1.0)],
+        "wastar_w1": solved[("wastar w1", 1.0)],
+        "solved": rows,
+    }
     if a.json:
         print(json.dumps(out))
     else:
-        print(f"{a.n}x{a.n} puzzles, {a.instances} instances, w = {a.w}, {a.time} s each; weighted A*: {out['wastar']} solved")
+        print(
+            f"{a.n}x{a.n} puzzles, {a.instances} instances, w = {a.w}, {a.time} s each; weighted A*: {out['wastar']} solved (w), {out['wastar_w1']} (w1 = {w1:g})"
+        )
         print("scale   original MHA*   MHA*++ (greedy rank)   MHA*++ (g + h rank)")
         for s, r in rows.items():
             print(f"{s:6s} {r['mha']:14d} {r['mha++']:22d} {r['mha++ g+h']:21d}")

@@ -205,3 +205,99 @@ def test_focal_uses_the_inadmissible_guidance():
     # Half of Focal-MHA*'s expansions are the anchor's, and it stops once 3 * f_min reaches the
     # goal's cost: about 2/3 of A*'s expansions here (A* must also expand every cheap detour).
     assert guided.stats.expanded < 0.75 * plain.stats.expanded
+
+
+# --- sliding tiles (the Fig. 8.5 benchmark's domain) ---
+
+
+def _tiles_reference(s, target, n):
+    """Manhattan distance plus linear conflicts, written plainly: per line, two moves for every tile
+    outside the longest run already in target order (found by trying every subset)."""
+    import itertools as it
+
+    pos = {t: divmod(i, n) for i, t in enumerate(target)}
+    d, rows, cols = 0, [[] for _ in range(n)], [[] for _ in range(n)]
+    for i, t in enumerate(s):
+        if t:
+            r, c = divmod(i, n)
+            d += abs(r - pos[t][0]) + abs(c - pos[t][1])
+            if r == pos[t][0]:
+                rows[r].append(pos[t][1])
+            if c == pos[t][1]:
+                cols[c].append(pos[t][0])
+    for line in rows + cols:
+        keep = max(k for k in range(len(line) + 1) for sub in it.combinations(line, k) if list(sub) == sorted(set(sub)))
+        d += 2 * (len(line) - keep)
+    return d
+
+
+def _bfs_from_goal(n=3, depth=16):
+    from collections import deque
+
+    from perch_jax.search.tiles import SlidingTiles, goal_of
+
+    P = SlidingTiles(goal_of(n), n)
+    dist, q = {P.goal: 0}, deque([P.goal])
+    while q:
+        s = q.popleft()
+        if dist[s] == depth:
+            continue
+        for c in P.successors(s).states:
+            if c not in dist:
+                dist[c] = dist[s] + 1
+                q.append(c)
+    return dist
+
+
+def test_tile_distance_matches_a_plain_reference():
+    from perch_jax.search.tiles import TileDistance, goal_of, random_walk
+
+    for n in (3, 4, 6):
+        rng = np.random.default_rng(n)
+        targets = [goal_of(n)] + [random_walk(goal_of(n), int(rng.integers(5, 200)), n, rng) for _ in range(4)]
+        D = TileDistance(targets, n)
+        for _ in range(150):
+            s = random_walk(goal_of(n), int(rng.integers(0, 400)), n, rng)
+            assert list(D(s)) == [_tiles_reference(s, t, n) for t in targets]
+
+
+def test_tile_heuristic_is_admissible_and_consistent_against_bfs():
+    from perch_jax.search.tiles import SlidingTiles, goal_of
+
+    dist = _bfs_from_goal(3, depth=16)
+    P = SlidingTiles(goal_of(3), 3)
+    states = list(dist)[:: max(1, len(dist) // 4000)]
+    for s in states:
+        assert P.h(s) <= dist[s]  # admissible: BFS gives the true distance
+        for c in P.successors(s).states:
+            assert abs(P.h(s) - P.h(c)) <= 1  # consistent with unit moves
+
+
+def test_tile_database_heuristics_keep_the_bound():
+    """MHA* and Improved MHA* with the database heuristics and shortcut edges: every returned path is
+    a real move sequence (shortcuts only from stored configurations, at their stored cost) and
+    costs <= w * the BFS distance (shortcuts are real paths, so they cannot beat BFS)."""
+    from perch_jax.search.tiles import SlidingTiles, database_heuristics, goal_of, random_walk
+
+    dist = _bfs_from_goal(3, depth=20)
+    rng = np.random.default_rng(7)
+    for k in range(6):
+        start = random_walk(goal_of(3), 30 + k, 3, rng)
+        if start not in dist:
+            continue
+        h0, hs, Q = database_heuristics(SlidingTiles(start, 3), np.random.default_rng(k), w=3.0, size=200)
+        for r in (
+            improved_mha_star(Q, h0, hs, w=3.0, variant="plus", rank="additive"),
+            improved_mha_star(Q, h0, hs, w=3.0, variant="focal"),
+            mha_star(Q, h0, hs, w1=1.5, w2=2.0),
+        ):
+            assert r.solved and r.path[0] == start and r.path[-1] == Q.goal
+            cost = 0.0
+            for a, b in zip(r.path, r.path[1:]):
+                if b in SlidingTiles(a, 3).successors(a).states:  # one move of the blank
+                    cost += 1
+                else:
+                    assert b == Q.goal and a in Q.shortcuts and Q.shortcuts[a] >= dist.get(a, 0)
+                    cost += Q.shortcuts[a]
+            assert cost == r.cost
+            assert r.cost <= 3.0 * dist[start] + 1e-9
