@@ -225,6 +225,20 @@ class _State:
         return f"State{self.gids}"
 
 
+@dataclasses.dataclass
+class _Batch:
+    """One expansion's scores: the placements scored against, and per model (N,) arrays of the
+    count terms, edge costs, residuals (PERCH's last level, else None) and collision flags, and
+    the cost of its "not found" placement."""
+
+    placements: tuple
+    counts: dict
+    cost: dict
+    residual: dict
+    colliding: dict
+    null: dict
+
+
 def _scatter(values: np.ndarray, idx: np.ndarray, n: int) -> np.ndarray:
     """(n,) values at idx (an increasing subset), zeros elsewhere."""
     if len(idx) == n:
@@ -369,7 +383,8 @@ class Perch:
         self.cloud = ObservedCloud(self._to_table(pts))
         self._build_candidates()
         self.refined: dict = {}  # (parent key, gid) -> refined table pose
-        self.batches: dict = {}  # parent key -> {model: (counts arrays, costs, residual)} of its expansion
+        self.batches: dict = {}  # parent key -> _Batch of its expansion
+        self.reuse = True  # reuse counts of earlier expansions where they cannot have changed (exact)
         self.null_cost: dict = {}  # (parent key, model) -> cost of its "not found" placement
         self.terms: dict = {}  # (parent key, gid) -> counts of refined placements
         self.hypotheses_scored = 0
@@ -549,43 +564,102 @@ class Perch:
         parent = self.placements(s)
         last = len(s) == self.K - 1
         residual = last and not cfg.clutter_mode
-        polys = self._footprints(s)
+        placed = tuple(parent)
+        same, prev, box, poly = self._reusable(s, placed, residual)
         children, costs = [], []
-        batch = {}
+        batch = _Batch(placed, {}, {}, {}, {}, {})
         for name, n_left in self.remaining(s).items():
             if n_left <= 0:
                 continue
             c = self.cand[name]
-            # footprints colliding with a placed object are pruned before they are scored
-            free = np.flatnonzero(~_colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance))
-            idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
-            res = self.scorer.score_candidates(
-                c["cid"], parent, None if len(idx) == c["n"] else idx, clutter=cfg.clutter_mode, residual=residual
-            )
-            self.hypotheses_scored += len(res)
-            k = {kk: _scatter(v, idx, c["n"]) for kk, v in res.counts.items()}
-            rr = _scatter(res.residual, idx, c["n"]) if residual else None
+            if same is not None and name in same.counts:
+                # this very partial scene was scored before (for another alpha): counts hold
+                k, rr, coll = same.counts[name], same.residual[name], same.colliding[name]
+            elif prev is not None and name in prev.counts:
+                k, rr, coll = self._update_counts(c, prev, name, parent, box, poly)
+            else:
+                # footprints colliding with a placed object are pruned before they are scored
+                polys = self._footprints(s)
+                coll = _colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance)
+                free = np.flatnonzero(~coll)
+                idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
+                res = self.scorer.score_candidates(
+                    c["cid"], parent, None if len(idx) == c["n"] else idx, clutter=cfg.clutter_mode, residual=residual
+                )
+                self.hypotheses_scored += len(res)
+                k = {kk: _scatter(v, idx, c["n"]) for kk, v in res.counts.items()}
+                rr = _scatter(res.residual, idx, c["n"]) if residual else None
             cost = self.edge_costs(k, rr)
-            keep = np.zeros(c["n"], bool)
-            keep[free] = True
+            keep = ~coll
             keep &= k["n_visible"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
             keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
             keep &= cost - (self.residual_part(rr) if residual else 0) <= cfg.max_edge_cost
-            batch[name] = (k, cost, rr)
+            batch.counts[name], batch.cost[name], batch.residual[name], batch.colliding[name] = k, cost, rr, coll
             base = c["base"]
             for i in np.flatnonzero(keep).tolist():
                 children.append(_State(s.gids + (base + i,)))
                 costs.append(float(cost[i]))
             # "not found": explains nothing (and, last, leaves the parent's residual set unexplained)
-            null = cfg.null_cost
-            if residual:
-                null += float(self.residual_part(res.residual[:1] + res.counts["res_explained"][:1])[0])
+            if same is not None and name in same.null:
+                null = same.null[name]
+            else:
+                null = cfg.null_cost
+                if residual:
+                    null += float(self.residual_part(res.residual[:1] + res.counts["res_explained"][:1])[0])
+            batch.null[name] = null
             children.append(_State(s.gids + (self.null_gid[name],)))
             costs.append(null)
             self.null_cost[(s.key, name)] = null
         self.batches[s.key] = batch
         lazy = [cfg.icp and self.gid_of[ch.gids[-1]][1] >= 0 for ch in children]
         return Successors(children, costs, lazy=lazy)
+
+    def _reusable(self, s: _State, placed: tuple, residual: bool):
+        """What earlier expansions give this one (Sec. 4.5 memoisation, exact):
+
+        - ``same``: the batch of this very partial scene (same placements), from an earlier alpha;
+        - ``prev``: the batch of its parent (s without its last object o). Adding o changes the
+          parent depth only inside o's image box, so a candidate whose ROI misses that box has the
+          counts it had there; ``box`` is that box (None if o covers nothing or was "not found")
+          and ``poly`` o's footprint (None for "not found"), for the collision update.
+        Residual counts (PERCH's last level) depend on the whole scene and are never reused.
+        """
+        if not self.reuse:
+            return None, None, None, None
+        same = self.batches.get(s.key)
+        if same is not None and same.placements == placed:
+            return same, None, None, None
+        if residual or not s.gids:
+            return None, None, None, None
+        pkey = frozenset(s.gids[:-1])
+        prev = self.batches.get(pkey)
+        name, P, _, _ = self.placement(pkey, s.gids[-1])
+        expected = placed if P is None else placed[:-1]
+        if prev is None or prev.placements != expected:
+            return None, None, None, None
+        if P is None:
+            return None, prev, None, None
+        return None, prev, self.scorer.footprint(self.scene, placed[-1]), self._footprints(s)[-1]
+
+    def _update_counts(self, c: dict, prev: _Batch, name: str, parent: list, box, poly):
+        """Counts of model c's candidates given parent = prev's scene + one object (box, poly)."""
+        cfg = self.cfg
+        coll = prev.colliding[name]
+        if poly is not None:
+            coll = coll | _colliding(c["hulls"], c["hull_centre"], c["hull_radius"], [poly], cfg.collision_tolerance)
+        k = prev.counts[name]
+        if box is not None:
+            # outside residual mode the counts read the parent depth only where the candidate is drawn
+            b = self.scorer.candidates(c["cid"])["boxes_np"]
+            hit = (b[:, 0] < box[2]) & (b[:, 2] > box[0]) & (b[:, 1] < box[3]) & (b[:, 3] > box[1]) & ~coll
+            stale = np.flatnonzero(hit)
+            if stale.size:
+                res = self.scorer.score_candidates(c["cid"], parent, stale, clutter=cfg.clutter_mode)
+                self.hypotheses_scored += len(res)
+                k = {kk: v.copy() for kk, v in k.items()}
+                for kk, v in res.counts.items():
+                    k[kk][stale] = v
+        return k, None, coll
 
     def residual_part(self, residual) -> np.ndarray:
         res = np.asarray(residual, float)
@@ -596,7 +670,8 @@ class Perch:
         name, i = self.gid_of[gid]
         if i < 0:
             return {}, self.null_cost.get((parent_key, name), self.cfg.null_cost)
-        k, cost, res = self.batches[parent_key][name]
+        b = self.batches[parent_key]
+        k, cost, res = b.counts[name], b.cost[name], b.residual[name]
         t = {kk: int(v[i]) for kk, v in k.items()}
         if res is not None:
             t["residual"] = int(res[i])

@@ -57,6 +57,23 @@ class ScorerConfig:
     memo_bytes: int = 256 << 20
 
 
+def _drawn_boxes(depth, origins: np.ndarray) -> np.ndarray:
+    """(N, 4) int64 half-open image boxes (r0, c0, r1, c1) of each render's covered pixels.
+
+    Args: depth (N, h, w) device float32 (inf = not covered); origins (N, 2) ROI (row, column).
+    A render that covers nothing gets an empty box (0, 0, 0, 0).
+    """
+    fin = jnp.isfinite(depth)
+    rows, cols = np.asarray(fin.any(2)), np.asarray(fin.any(1))  # (N, h), (N, w)
+    h, w = rows.shape[1], cols.shape[1]
+    any_ = rows.any(1)
+    r0, r1 = rows.argmax(1), h - rows[:, ::-1].argmax(1)
+    c0, c1 = cols.argmax(1), w - cols[:, ::-1].argmax(1)
+    out = np.stack([r0 + origins[:, 0], c0 + origins[:, 1], r1 + origins[:, 0], c1 + origins[:, 1]], 1).astype(np.int64)
+    out[~any_] = 0
+    return out
+
+
 @dataclasses.dataclass(frozen=True)
 class Placement:
     """An object placed in a scene: a model id and a (4, 4) camera-from-model pose (metres)."""
@@ -338,6 +355,17 @@ class Scorer:
             self._memo_bytes -= self._memo.popitem(last=False)[1][0].nbytes
         return entry
 
+    def footprint(self, handle: str, placement: Placement) -> tuple[int, int, int, int] | None:
+        """(r0, c0, r1, c1) half-open scoring-image box of the pixels a placement covers (None: none).
+
+        A partial scene's depth changes, when this object is added, only inside this box."""
+        sc = self.scene(handle)
+        d, (r, c) = self._memo_get(sc, placement)
+        rows, cols = np.flatnonzero(np.isfinite(d).any(1)), np.flatnonzero(np.isfinite(d).any(0))
+        if rows.size == 0:
+            return None
+        return int(r + rows[0]), int(c + cols[0]), int(r + rows[-1] + 1), int(c + cols[-1] + 1)
+
     def compose(self, handle: str, placements) -> np.ndarray:
         """(h, w) float32 scoring-resolution depth of a scene of placements (inf where empty)."""
         sc = self.scene(handle)
@@ -468,10 +496,12 @@ class Scorer:
                 self._render_group(sc, model_id, P[s0 : s0 + R.MAX_BATCH].astype(np.float32), roi_only=True)
             roi = sc.roi[model_id]
             depth, origins = self._render_all(sc, model_id, P)
+            boxes = _drawn_boxes(depth, origins)
             cid = f"cands-{next(self._ids)}"
             self._cands[cid] = {
                 "scene": handle, "model": model_id, "depth": depth, "origins": jnp.asarray(origins),
                 "origins_np": origins, "poses": jnp.asarray(P.astype(np.float32)), "poses_np": P, "roi": roi,
+                "boxes_np": boxes,
             }  # fmt: skip
             return cid
 

@@ -126,6 +126,7 @@ def test_search_bound_against_exhaustive_tree(scene):
     cfg = EstimatorConfig(method="cperch", grid_step=0.08, yaw_step_deg=45, icp=False, time_limit=None, max_edge_cost=1.1)
     P = Perch(ds.observation(1, 0), objs, cfg)
     P.alpha = cfg.alpha
+    P.reuse = False  # the reference scores every successor batch in full
     best, stack, seen = math.inf, [(P.start, 0.0)], 0
     while stack:  # depth-first over every path of the tree
         s, g = stack.pop()
@@ -136,13 +137,45 @@ def test_search_bound_against_exhaustive_tree(scene):
         seen += len(succ.states)
         stack += [(c, g + k) for c, k in zip(succ.states, succ.costs)]
     assert seen > 50 and math.isfinite(best)
+    P.reuse = True  # the search reuses counts where the parent depth did not change
     for w in (1.0, 3.0):
+        P.batches.clear()
         cfg.w = w
         res = P.search(cfg.alpha, None)
         assert res.goal is not None
         assert res.cost <= w * best + 1e-9
         if w == 1.0:
             assert res.cost == pytest.approx(best)
+
+
+def test_memoised_counts_equal_full_rescoring(scene):
+    """Reusing a parent's counts where the new object cannot have changed them (Perch.reuse) gives
+    exactly the counts of scoring every successor against the composed parent depth, in fewer
+    kernel evaluations; the search then takes the same path."""
+    from perch_jax.perch import EstimatorConfig, Perch
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    for method in ("cperch", "perch"):
+        cfg = EstimatorConfig(method=method, time_limit=None, max_expansions=12)
+        P = Perch(ds.observation(1, 0), objs, cfg)
+        runs = []
+        for reuse in (False, True):
+            P.reuse, P.batches, P.hypotheses_scored = reuse, {}, 0
+            runs.append((P.search(cfg.alpha, None), P.batches, P.hypotheses_scored))
+        (a, full, n_full), (b, memo, n_memo) = runs
+        assert a.cost == b.cost and a.path == b.path and a.stats.expanded == b.stats.expanded
+        assert n_memo < n_full
+        assert full.keys() == memo.keys() and len(full) > 3
+        for key, fb in full.items():
+            mb = memo[key]
+            for name in fb.counts:
+                np.testing.assert_array_equal(fb.colliding[name], mb.colliding[name])
+                free = ~fb.colliding[name]  # colliding candidates are never scored
+                for term in fb.counts[name]:
+                    np.testing.assert_array_equal(
+                        fb.counts[name][term][free], mb.counts[name][term][free], err_msg=f"{method} {name} {term}"
+                    )
 
 
 def test_estimate_rejects_bad_input(scene):
