@@ -35,7 +35,7 @@ bench-estimation: install
 
 # Thesis Fig. 8.5 on 7x7 sliding tiles (about 20 minutes).
 bench-tiles: install
-	$(BIN)/python benchmarks/sliding_tiles.py --n 7 --instances 10 --time 10
+	$(BIN)/python benchmarks/sliding_tiles.py --n 7 --instances 20 --time 5 --steps 150
 
 lint: install
 	$(BIN)/ruff check .

@@ -1,12 +1,13 @@
 """Thesis Fig. 8.5 on sliding-tile puzzles: out-of-scale inadmissible heuristics hurt original MHA*, not MHA*++.
 
-    python benchmarks/sliding_tiles.py [--n 5] [--instances 30] [--w 10] [--time 10] [--scales 1,5,10,100] [--json]
+    python benchmarks/sliding_tiles.py [--n 7] [--instances 20] [--w 10] [--time 5] [--steps 150] [--scales 1,5,10,100] [--json]
 
 For every instance and every scale factor, the 8 database heuristics (perch_jax.search.tiles) are
 multiplied by the factor; original MHA* (w2 = min(2, sqrt(w)), w1 = w / w2, heuristics built
-with w1) and MHA*++ (heuristics built with w, ranked by g + h as in the thesis) get the same time
-limit; the table counts instances solved within it. MHA*++ runs with greedy ranking (h_i alone,
-invariant to the heuristics' scale) and with the thesis's g + h ranking. Weighted A* with the
+with w1) and MHA*++ (heuristics built with w) get the same time limit; each database target has
+its stored path to the goal as a shortcut edge; the table counts instances solved within it.
+MHA*++ runs with greedy ranking (h_i alone, invariant to the heuristics' scale) and with the
+thesis's g + h ranking. Weighted A* with the
 anchor heuristic alone is the reference that original MHA* degrades towards.
 """
 
@@ -23,13 +24,14 @@ from perch_jax.search.tiles import database_heuristics, random_instance
 
 def main():
     p = argparse.ArgumentParser()
-    p.add_argument("--n", type=int, default=5)
-    p.add_argument("--instances", type=int, default=30)
+    p.add_argument("--n", type=int, default=7)
+    p.add_argument("--instances", type=int, default=20)
     p.add_argument("--w", type=float, default=10.0)
-    p.add_argument("--time", type=float, default=10.0)
+    p.add_argument("--time", type=float, default=5.0)
     p.add_argument("--scales", default="1,5,10,100")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=None, help="scramble: random-walk length (default 60 n^2)")
+    p.add_argument("--steps", type=int, default=150, help="scramble: random-walk length (0: 60 n^2, fully scrambled)")
+    p.add_argument("--no-shortcuts", action="store_true", help="do not give database targets their stored path")
     p.add_argument("--json", action="store_true")
     a = p.parse_args()
     scales = [float(x) for x in a.scales.split(",")]
@@ -39,17 +41,17 @@ def main():
     solved.update({(alg, s): 0 for s in scales for alg in ("mha", "mha++", "mha++ g+h")})
     t0 = time.time()
     for k in range(a.instances):
-        P = random_instance(a.n, np.random.default_rng(a.seed * 1000 + k), steps=a.steps)
+        P = random_instance(a.n, np.random.default_rng(a.seed * 1000 + k), steps=a.steps or None)
         lim = Limits(time=a.time)
         solved[("wastar", 1.0)] += astar(P, P.h, w=a.w, limits=lim).solved
         solved[("wastar w1", 1.0)] += astar(P, P.h, w=w1, limits=lim).solved
         for s in scales:
             # Original MHA*: its key g + w1 * h_i should be g + scale * (w1 h0(s, tc) + k(tc)).
-            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=w1, scale=s)
+            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=w1, scale=s, shortcuts=not a.no_shortcuts)
             solved[("mha", s)] += mha_star(Q, h0, [lambda x, f=f: f(x) / w1 for f in hs], w1=w1, w2=w2, limits=lim).solved
-            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=a.w, scale=s)
+            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=a.w, scale=s, shortcuts=not a.no_shortcuts)
             solved[("mha++", s)] += improved_mha_star(Q, h0, hs, w=a.w, variant="plus", rank="greedy", limits=lim).solved
-            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=a.w, scale=s)
+            h0, hs, Q = database_heuristics(P, np.random.default_rng(k), w=a.w, scale=s, shortcuts=not a.no_shortcuts)
             solved[("mha++ g+h", s)] += improved_mha_star(Q, h0, hs, w=a.w, variant="plus", rank="additive", limits=lim).solved
         print(f"instance {k + 1}/{a.instances}: {time.time() - t0:.0f} s {solved}", flush=True)
     rows = {f"x{s:g}": {k: solved[(k, s)] for k in ("mha", "mha++", "mha++ g+h")} for s in scales}
@@ -59,6 +61,7 @@ def main():
         "w": a.w,
         "time_limit_s": a.time,
         "steps": a.steps,
+        "shortcuts": not a.no_shortcuts,
         "wastar": solved[("wastar", 1.0)],
         "wastar_w1": solved[("wastar w1", 1.0)],
         "solved": rows,

@@ -331,6 +331,17 @@ def new_zbuffer(rows: int, width: int):
     return jnp.full((rows, width), BIG_INT, jnp.int32)
 
 
+@jax.jit
+def drawn_extent(depth):
+    """Which rows and columns of each ROI hold a drawn pixel.
+
+    Args: depth: (B, h, w) float32 (inf = not covered).
+    Returns: (B, h) bool rows and (B, w) bool columns.
+    """
+    fin = jnp.isfinite(depth)
+    return fin.any(2), fin.any(1)
+
+
 @functools.partial(jax.jit, static_argnames=("n", "roi"))
 def zbuffer_depth(buf, cols, *, n, roi):
     """The n ROIs of a strip pool as (n, h, w) float32 depth, inf where nothing is hit.
@@ -347,7 +358,7 @@ def zbuffer_depth(buf, cols, *, n, roi):
 # ----------------------------------------------------------------------------------------------
 # Host side: ROI sizes and work lists.
 
-ROI_STEP = 8
+ROI_STEP = 16  # coarse on purpose: every distinct ROI size compiles its own kernels
 MIN_ROI = 8
 ITEM_CANDIDATES = 1 << 20  # pixel candidates per raster_items call (sets its chunk of items)
 
@@ -372,6 +383,9 @@ def roi_for(bbox: np.ndarray, size: tuple[int, int], margin: int = 0, floor: tup
     # Keep each ROI inside the image: shift it up/left where it would run past the far edge.
     origins = np.stack([np.minimum(r0, H - h), np.minimum(c0, W - w)], 1).astype(np.int32)
     return (h, w), origins, empty
+
+
+POOL_ROI_ROWS = 128
 
 
 def pool_rows(n: int) -> int:
@@ -442,7 +456,9 @@ def rasterize(tris, closed: bool, poses, intr, size: tuple[int, int], roi: tuple
     """
     B = int(poses.shape[0])
     h, w = roi
-    buf = new_zbuffer(pool_rows((B + 1) * h), size[0])
+    # Sized for ROIs of at least POOL_ROI_ROWS rows (or the image height): at scoring resolution
+    # one pool shape per batch bucket, so the raster programs compiled for one scene serve others.
+    buf = new_zbuffer(pool_rows((B + 1) * max(h, min(size[1], POOL_ROI_ROWS))), size[0])
     poses_p = jnp.concatenate([poses, jnp.zeros((1, 4, 4), poses.dtype)], 0)
     org = jnp.asarray(np.concatenate([np.asarray(origins, np.int32), np.zeros((1, 2), np.int32)]))
     image = jnp.asarray(np.array(size, np.int32))

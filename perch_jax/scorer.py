@@ -57,20 +57,17 @@ class ScorerConfig:
     memo_bytes: int = 256 << 20
 
 
-def _drawn_boxes(depth, origins: np.ndarray) -> np.ndarray:
+def _drawn_boxes(rows: np.ndarray, cols: np.ndarray, origins: np.ndarray) -> np.ndarray:
     """(N, 4) int64 half-open image boxes (r0, c0, r1, c1) of each render's covered pixels.
 
-    Args: depth (N, h, w) device float32 (inf = not covered); origins (N, 2) ROI (row, column).
-    A render that covers nothing gets an empty box (0, 0, 0, 0).
+    Args: rows (N, h) / cols (N, w) bool: ROI rows / columns with a drawn pixel
+    (render.drawn_extent); origins (N, 2) ROI (row, column). Nothing drawn: (0, 0, 0, 0).
     """
-    fin = jnp.isfinite(depth)
-    rows, cols = np.asarray(fin.any(2)), np.asarray(fin.any(1))  # (N, h), (N, w)
     h, w = rows.shape[1], cols.shape[1]
-    any_ = rows.any(1)
     r0, r1 = rows.argmax(1), h - rows[:, ::-1].argmax(1)
     c0, c1 = cols.argmax(1), w - cols[:, ::-1].argmax(1)
     out = np.stack([r0 + origins[:, 0], c0 + origins[:, 1], r1 + origins[:, 0], c1 + origins[:, 1]], 1).astype(np.int64)
-    out[~any_] = 0
+    out[~rows.any(1)] = 0
     return out
 
 
@@ -495,24 +492,33 @@ class Scorer:
             for s0 in range(0, len(P), R.MAX_BATCH):
                 self._render_group(sc, model_id, P[s0 : s0 + R.MAX_BATCH].astype(np.float32), roi_only=True)
             roi = sc.roi[model_id]
-            depth, origins = self._render_all(sc, model_id, P)
-            boxes = _drawn_boxes(depth, origins)
+            depth, origins, boxes = self._render_all(sc, model_id, P)
+            # Device arrays keep the render batches' padded length (a few distinct shapes, so the
+            # gathers that read them compile a few times, not once per candidate set).
+            Np = depth.shape[0]
+
+            def padded(a):
+                return np.concatenate([a, np.repeat(a[:1], Np - len(a), 0)])
+
             cid = f"cands-{next(self._ids)}"
             self._cands[cid] = {
-                "scene": handle, "model": model_id, "depth": depth, "origins": jnp.asarray(origins),
-                "origins_np": origins, "poses": jnp.asarray(P.astype(np.float32)), "poses_np": P, "roi": roi,
+                "scene": handle, "model": model_id, "depth": depth, "origins": jnp.asarray(padded(origins)),
+                "origins_np": origins, "poses": jnp.asarray(padded(P).astype(np.float32)), "poses_np": P, "roi": roi, "n": len(P),
                 "boxes_np": boxes,
             }  # fmt: skip
             return cid
 
     def _render_all(self, sc, model_id, P):
-        """Render all poses with the (now fixed) sticky ROI: (N, h, w) device depth, (N, 2) origins."""
-        out_d, out_o = [], []
+        """Render all poses with the (now fixed) sticky ROI: (Np, h, w) device depth (Np >= N, rows
+        past N padding), (N, 2) origins and (N, 4) boxes of the drawn pixels (see _drawn_boxes)."""
+        out_d, out_o, out_b = [], [], []
         for s0 in range(0, len(P), R.MAX_BATCH):
             depth, origins, _, n = self._render_group(sc, model_id, P[s0 : s0 + R.MAX_BATCH].astype(np.float32))
-            out_d.append(depth[:n])
+            rows, cols = R.drawn_extent(depth)
+            out_b.append(_drawn_boxes(np.asarray(rows)[:n], np.asarray(cols)[:n], origins[:n]))
+            out_d.append(depth)  # padded to its bucket; only the last batch can be short
             out_o.append(origins[:n])
-        return jnp.concatenate(out_d), np.concatenate(out_o)
+        return jnp.concatenate(out_d), np.concatenate(out_o), np.concatenate(out_b)
 
     def candidates(self, cid: str) -> dict:
         try:
@@ -533,7 +539,7 @@ class Scorer:
             st = self._parent_state(sc, parent, residual)
             params = self._params(sc, clutter)
             bank = self._sdf_bank()
-            N = c["depth"].shape[0]
+            N = c["n"]
             idx = np.arange(N) if indices is None else np.asarray(indices, np.int64)
             if idx.size and (idx.min() < 0 or idx.max() >= N):
                 raise InputError("indices", f"candidate indices must be in [0, {N})")

@@ -156,12 +156,14 @@ def random_instance(n: int, rng, steps: int | None = None) -> SlidingTiles:
     return SlidingTiles(random_walk(goal_of(n), steps or 60 * n * n, n, rng), n)
 
 
-def database_heuristics(puzzle: SlidingTiles, rng, *, w: float = 1.0, groups: int = 8, size: int = 1000, scale: float = 1.0):
+def database_heuristics(
+    puzzle: SlidingTiles, rng, *, w: float = 1.0, groups: int = 8, size: int = 1000, scale: float = 1.0, shortcuts: bool = True
+):
     """The thesis's database heuristics for one instance (see the module docstring).
 
     Returns (anchor, heuristics, puzzle'): the consistent heuristic h0 to the goal; `groups`
     functions ``scale * (w * h0(s, tc_i) + k_i)``; and the instance with shortcut edges from the
-    chosen targets to the goal. All share one memoised TileDistance, so a state's distances to
+    chosen targets to the goal (unless ``shortcuts`` is False). All share one memoised TileDistance, so a state's distances to
     the goal and every target are computed together once.
     """
     n = puzzle.n
@@ -175,6 +177,6 @@ def database_heuristics(puzzle: SlidingTiles, rng, *, w: float = 1.0, groups: in
     from_start = TileDistance([c for c, _ in db], n)(puzzle.start)
     chosen = [db[min(ch, key=lambda i: from_start[i])] for ch in np.array_split(np.array(order), groups)]
     dist = TileDistance([puzzle.goal] + [tc for tc, _ in chosen], n)
-    shortcuts = {tc: min(k, puzzle.shortcuts.get(tc, k)) for tc, k in chosen}
+    extra = {tc: min(k, puzzle.shortcuts.get(tc, k)) for tc, k in chosen} if shortcuts else {}
     hs = [lambda s, i=i + 1, k=k: scale * (w * dist(s)[i] + k) for i, (_, k) in enumerate(chosen)]
-    return (lambda s: float(dist(s)[0])), hs, SlidingTiles(puzzle.start, n, {**puzzle.shortcuts, **shortcuts})
+    return (lambda s: float(dist(s)[0])), hs, SlidingTiles(puzzle.start, n, {**puzzle.shortcuts, **extra})
