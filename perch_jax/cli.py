@@ -154,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--obj-ids", help="comma-separated object ids (repeat an id for replicates); default: the ground truth's")
     x.add_argument("--mask", help="PNG: non-zero pixels form the workspace")
     x.add_argument("--clutter", type=float, help="C-PERCH clutter penalty alpha (implies --method cperch for perch)")
-    x.add_argument("--w", type=float, default=3.0, help="suboptimality bound of the search (default 3)")
+    x.add_argument("--w", type=float, default=2.0, help="suboptimality bound of the search (default 2)")
     x.add_argument("--time-limit", type=float, default=30.0, help="seconds (default 30)")
     x.add_argument("--method", default="cperch", choices=["perch", "cperch", "d2p", "greedy", "bficp"])
     x.add_argument("--detections", help="JSON list of {label, box: [x0, y0, x1, y1], confidence} for d2p")

@@ -90,7 +90,7 @@ class EstimatorConfig:
     """
 
     method: str = "cperch"
-    w: float = 3.0
+    w: float = 2.0
     grid_step: float = 0.04
     yaw_step_deg: float = 22.5
     delta: float = 0.005
@@ -382,11 +382,13 @@ class Perch:
         pts = self.cam.backproject(sc.depth)[sc.depth > 0]
         self.cloud = ObservedCloud(self._to_table(pts))
         self._build_candidates()
-        self.refined: dict = {}  # (parent key, gid) -> refined table pose
+        self.refined: dict = {}  # (parent key, gid) -> refined table pose (of the current alpha)
         self.batches: dict = {}  # parent key -> _Batch of its expansion
         self.reuse = True  # reuse counts of earlier expansions where they cannot have changed (exact)
         self.null_cost: dict = {}  # (parent key, model) -> cost of its "not found" placement
-        self.terms: dict = {}  # (parent key, gid) -> counts of refined placements
+        self.terms: dict = {}  # (parent key, gid) -> counts of refined placements (current alpha)
+        self._by_alpha: dict = {}  # alpha -> its (refined, terms): a refinement is kept if it is
+        # cheaper at that alpha, so each alpha of a sweep has its own
         self.hypotheses_scored = 0
         self.not_found: list[str] = []
 
@@ -771,10 +773,19 @@ class Perch:
 
     # -- running ---------------------------------------------------------------------------
 
+    def use_alpha(self, alpha: float) -> None:
+        """Make alpha current: its costs, and the refinements its searches kept."""
+        self.alpha = alpha
+        self.refined, self.terms = self._by_alpha.setdefault(alpha, ({}, {}))
+
+    def forget(self) -> None:
+        """Drop what earlier searches memoised (for comparisons that must start afresh)."""
+        self.batches, self._by_alpha, self.null_cost, self.hypotheses_scored = {}, {}, {}, 0
+        self.use_alpha(getattr(self, "alpha", self.cfg.alpha))
+
     def search(self, alpha: float, time_limit: float | None):
         """Focal-MHA* over the tree for one alpha (costs depend on alpha; renders do not)."""
-        self.alpha = alpha
-        self.refined.clear()
+        self.use_alpha(alpha)
         cfg = self.cfg
         hs = [self.h_depth, self.h_overlap] + (self.detection_heuristics() if cfg.method == "d2p" else [])
         return improved_mha_star(self, None, hs, w=cfg.w, variant="focal", limits=Limits(time=time_limit, expansions=cfg.max_expansions))
@@ -787,7 +798,7 @@ class Perch:
         path. It gives an answer when the search found no complete scene in its time. Returns
         (gids, cost).
         """
-        self.alpha = alpha
+        self.use_alpha(alpha)
         s, g = self.start, 0.0
         while not self.is_goal(s):
             succ = self.successors(s)
@@ -805,7 +816,7 @@ class Perch:
 
     def greedy(self, alpha: float):
         """The best single-object pose per object, no tree search (PERCH 2.0's fast mode), + ICP."""
-        self.alpha = alpha
+        self.use_alpha(alpha)
         root = self.start
         succ = self.successors(root)
         order = np.argsort(succ.costs, kind="stable")
@@ -948,6 +959,7 @@ def estimate(
             )
             runs.append((a, res))
         a, res = min(runs, key=lambda r: (r[0] != cfg.alpha, r[1].cost))
+        P.use_alpha(a)  # its refined poses
         st = res.stats.as_dict()
         dived = None
         if res.status != "solved":  # out of time: a scene completed depth first may be better
@@ -996,6 +1008,7 @@ def _particles(P: Perch, runs) -> list:
     for a, res in runs:
         if res.goal is None:
             continue
+        P.use_alpha(a)
         objs = P.objects_of(res.goal.gids)
         key = sorted((o.model, round(o.x / 0.01), round(o.y / 0.01), round(o.yaw / math.radians(10))) for o in objs)
         for g in groups:

@@ -52,8 +52,8 @@ def _estimate(scene, **kw):
 
 @pytest.fixture(scope="module")
 def cperch(scene):
-    # Search until the bound is proven. w = 2: at the default w = 3 the first scene within the bound
-    # here misplaces the mug (total cost 1.04 against 0.45 for the truth-like scene, within 3x).
+    # Search until the bound is proven (w = 2, the default; at w = 3 the first scene within the
+    # bound here misplaces the mug: total cost 1.04 against 0.45 for the truth-like scene).
     return _estimate(scene, method="cperch", time_limit=None, w=2.0)
 
 
@@ -108,8 +108,14 @@ def test_d2p_detections_guide_the_search(scene):
         _estimate(scene, method="d2p")
 
 
-def test_alpha_sweep_gives_weighted_particles(scene):
-    res = _estimate(scene, method="cperch", alpha_sweep=(0.2, 0.5, 1.0), time_limit=90.0)
+def test_alpha_sweep_gives_weighted_particles(scene, cperch):
+    res = _estimate(scene, method="cperch", alpha_sweep=(0.2, 0.5, 1.0), time_limit=None, w=2.0)
+    # The answer is the default alpha's: the same scene, refined poses included, as a search at
+    # alpha = 0.5 alone (each alpha keeps its own refinements).
+    assert [o.model for o in res.objects] == [o.model for o in cperch.objects]
+    for a, b in zip(res.objects, cperch.objects):
+        np.testing.assert_allclose(a.pose, b.pose, atol=1e-9)
+    assert res.cost == pytest.approx(cperch.cost)
     assert res.particles
     assert math.isclose(sum(p["weight"] for p in res.particles), 1.0)
     assert sorted(a for p in res.particles for a in p["alphas"]) == [0.2, 0.5, 1.0]
@@ -139,7 +145,7 @@ def test_search_bound_against_exhaustive_tree(scene):
     assert seen > 50 and math.isfinite(best)
     P.reuse = True  # the search reuses counts where the parent depth did not change
     for w in (1.0, 3.0):
-        P.batches.clear()
+        P.forget()
         cfg.w = w
         res = P.search(cfg.alpha, None)
         assert res.goal is not None
@@ -161,7 +167,8 @@ def test_memoised_counts_equal_full_rescoring(scene):
         P = Perch(ds.observation(1, 0), objs, cfg)
         runs = []
         for reuse in (False, True):
-            P.reuse, P.batches, P.hypotheses_scored = reuse, {}, 0
+            P.forget()
+            P.reuse = reuse
             runs.append((P.search(cfg.alpha, None), P.batches, P.hypotheses_scored))
         (a, full, n_full), (b, memo, n_memo) = runs
         assert a.cost == b.cost and a.path == b.path and a.stats.expanded == b.stats.expanded
