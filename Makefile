@@ -26,12 +26,13 @@ bench: install
 bench-quick: install
 	$(BIN)/perch-jax bench --quick
 
-# The estimation benchmark of BENCHMARKS.md (about 45 minutes on 2 cores; needs ../shared/ycbv).
+# The estimation benchmark of BENCHMARKS.md (about 60 minutes on 2 cores; needs ../shared/ycbv):
+# a warm process (20 other images estimated first, untimed), every method at the default w.
 bench-estimation: install
 	$(BIN)/perch-jax synth --out bench-out/synth30 --scenes 30 --models ycbv --seed 1
-	for m in cperch greedy perch bficp; do \
-	  $(BIN)/python benchmarks/estimation.py --bop bench-out/synth30 --method $$m \
-	    --out bench-out/$$m.csv --json bench-out/$$m.json || exit 1; done
+	$(BIN)/perch-jax synth --out bench-out/warm20 --scenes 20 --models ycbv --seed 2
+	$(BIN)/python benchmarks/estimation.py --bop bench-out/synth30 --warmup bench-out/warm20 \
+	  --method cperch,greedy,perch,bficp --out 'bench-out/{method}.csv' --json 'bench-out/{method}.json'
 
 # Thesis Fig. 8.5 on 7x7 sliding tiles (about 20 minutes).
 bench-tiles: install
