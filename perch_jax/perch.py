@@ -621,7 +621,8 @@ class Perch:
 
         - ``same``: the batch of this very partial scene (same placements), from an earlier alpha;
         - ``prev``: the batch of its parent (s without its last object o). Adding o changes the
-          parent depth only inside o's image box, so a candidate whose ROI misses that box has the
+          parent depth only inside o's image box, and the counts read the parent depth only where
+          the candidate is drawn (cost.edge_counts), so a candidate drawn outside that box has the
           counts it had there; ``box`` is that box (None if o covers nothing or was "not found")
           and ``poly`` o's footprint (None for "not found"), for the collision update.
         Residual counts (PERCH's last level) depend on the whole scene and are never reused.
