@@ -34,7 +34,7 @@ bench-estimation: install
 	$(BIN)/python benchmarks/estimation.py --bop bench-out/synth30 --warmup bench-out/warm20 \
 	  --method cperch,greedy,perch,bficp --out 'bench-out/{method}.csv' --json 'bench-out/{method}.json'
 
-# Thesis Fig. 8.5 on 7x7 sliding tiles (about 20 minutes).
+# Thesis Fig. 8.5 on 7x7 sliding tiles (about 18 minutes on one core).
 bench-tiles: install
 	$(BIN)/python benchmarks/sliding_tiles.py --n 7 --instances 20 --time 5 --steps 150
 
