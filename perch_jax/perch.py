@@ -382,13 +382,14 @@ class Perch:
         pts = self.cam.backproject(sc.depth)[sc.depth > 0]
         self.cloud = ObservedCloud(self._to_table(pts))
         self._build_candidates()
-        self.refined: dict = {}  # (parent key, gid) -> refined table pose (of the current alpha)
         self.batches: dict = {}  # parent key -> _Batch of its expansion
         self.reuse = True  # reuse counts of earlier expansions where they cannot have changed (exact)
         self.null_cost: dict = {}  # (parent key, model) -> cost of its "not found" placement
-        self.terms: dict = {}  # (parent key, gid) -> counts of refined placements (current alpha)
-        self._by_alpha: dict = {}  # alpha -> its (refined, terms): a refinement is kept if it is
-        # cheaper at that alpha, so each alpha of a sweep has its own
+        # alpha -> its (refined, terms): (parent key, gid) -> refined table pose, and -> counts of
+        # refined placements. A refinement is kept if it is cheaper at that alpha, so each alpha
+        # of a sweep has its own; use_alpha makes one current as self.refined / self.terms.
+        self._by_alpha: dict = {}
+        self.use_alpha(config.alpha)
         self.hypotheses_scored = 0
         self.not_found: list[str] = []
 
@@ -568,20 +569,22 @@ class Perch:
         residual = last and not cfg.clutter_mode
         placed = tuple(parent)
         same, prev, box, poly = self._reusable(s, placed, residual)
+        polys = None  # footprints of the placed objects, when a model needs them
         children, costs = [], []
         batch = _Batch(placed, {}, {}, {}, {}, {})
         for name, n_left in self.remaining(s).items():
             if n_left <= 0:
                 continue
             c = self.cand[name]
-            if same is not None and name in same.counts:
+            seen = same is not None and name in same.counts
+            if seen:
                 # this very partial scene was scored before (for another alpha): counts hold
                 k, rr, coll = same.counts[name], same.residual[name], same.colliding[name]
             elif prev is not None and name in prev.counts:
                 k, rr, coll = self._update_counts(c, prev, name, parent, box, poly)
             else:
                 # footprints colliding with a placed object are pruned before they are scored
-                polys = self._footprints(s)
+                polys = self._footprints(s) if polys is None else polys
                 coll = _colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance)
                 free = np.flatnonzero(~coll)
                 idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
@@ -602,7 +605,7 @@ class Perch:
                 children.append(_State(s.gids + (base + i,)))
                 costs.append(float(cost[i]))
             # "not found": explains nothing (and, last, leaves the parent's residual set unexplained)
-            if same is not None and name in same.null:
+            if seen:
                 null = same.null[name]
             else:
                 null = cfg.null_cost
@@ -782,7 +785,7 @@ class Perch:
     def forget(self) -> None:
         """Drop what earlier searches memoised (for comparisons that must start afresh)."""
         self.batches, self._by_alpha, self.null_cost, self.hypotheses_scored = {}, {}, {}, 0
-        self.use_alpha(getattr(self, "alpha", self.cfg.alpha))
+        self.use_alpha(self.alpha)
 
     def search(self, alpha: float, time_limit: float | None):
         """Focal-MHA* over the tree for one alpha (costs depend on alpha; renders do not)."""

@@ -356,12 +356,11 @@ class Scorer:
         """(r0, c0, r1, c1) half-open scoring-image box of the pixels a placement covers (None: none).
 
         A partial scene's depth changes, when this object is added, only inside this box."""
-        sc = self.scene(handle)
-        d, (r, c) = self._memo_get(sc, placement)
-        rows, cols = np.flatnonzero(np.isfinite(d).any(1)), np.flatnonzero(np.isfinite(d).any(0))
-        if rows.size == 0:
+        d, origin = self._memo_get(self.scene(handle), placement)
+        fin = np.isfinite(d)
+        if not fin.any():
             return None
-        return int(r + rows[0]), int(c + cols[0]), int(r + rows[-1] + 1), int(c + cols[-1] + 1)
+        return tuple(int(v) for v in _drawn_boxes(fin.any(1)[None], fin.any(0)[None], np.asarray(origin)[None])[0])
 
     def compose(self, handle: str, placements) -> np.ndarray:
         """(h, w) float32 scoring-resolution depth of a scene of placements (inf where empty)."""

@@ -172,8 +172,7 @@ def database_heuristics(
         k = int(rng.integers(2 * n, 10 * n + 1))
         db.append((random_walk(puzzle.goal, k, n, rng), k))
     # Groups of similar configurations: consecutive by distance from the goal.
-    to_goal = TileDistance([puzzle.goal], n)
-    order = sorted(range(size), key=lambda i: to_goal(db[i][0])[0])
+    order = sorted(range(size), key=lambda i: puzzle.h(db[i][0]))
     from_start = TileDistance([c for c, _ in db], n)(puzzle.start)
     chosen = [db[min(ch, key=lambda i: from_start[i])] for ch in np.array_split(np.array(order), groups)]
     dist = TileDistance([puzzle.goal] + [tc for tc, _ in chosen], n)
