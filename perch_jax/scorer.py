@@ -26,6 +26,7 @@ import itertools
 import threading
 import time
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -40,6 +41,12 @@ from perch_jax.refine import observed_normals, observed_table
 
 PAD = C.MAX_RADIUS
 MAX_HYPOTHESES = 1_000_000  # per request
+
+
+@jax.jit
+def _take(depth, origins, poses, idx):
+    """Rows ``idx`` (B,) of a candidate set's device arrays: (B, h, w), (B, 2) and (B, 4, 4)."""
+    return depth[idx], origins[idx], poses[idx]
 
 
 @dataclasses.dataclass
@@ -507,6 +514,15 @@ class Scorer:
             }  # fmt: skip
             return cid
 
+    def _count_chunk(self, c: dict, sc: _Scene, pj, parent: dict, bank, params):
+        """Device counts (B, len(COUNTS)) of candidates pj (B,) int32 of set c against a parent."""
+        depth, origins, poses = _take(c["depth"], c["origins"], c["poses"], pj)
+        models = jnp.full(pj.shape, self._dev[c["model"]]["index"], jnp.int32)
+        return C.edge_counts(
+            depth, origins, poses, models, sc.arrays, {"depth": parent["depth"], "residual": parent["residual"]}, bank, params,
+            roi=c["roi"], radius=sc.radius, pad=PAD,
+        )  # fmt: skip
+
     def _render_all(self, sc, model_id, P):
         """Render all poses with the (now fixed) sticky ROI: (Np, h, w) device depth (Np >= N, rows
         past N padding), (N, 2) origins and (N, 4) boxes of the drawn pixels (see _drawn_boxes)."""
@@ -543,20 +559,15 @@ class Scorer:
             if idx.size and (idx.min() < 0 or idx.max() >= N):
                 raise InputError("indices", f"candidate indices must be in [0, {N})")
             out = np.zeros((len(idx), len(C.COUNTS)), np.int64)
-            mindex = self._dev[c["model"]]["index"]
-            calls = 0
+            chunks = []  # dispatched all before any is read back
             for s0 in range(0, len(idx), R.MAX_BATCH):
                 part = idx[s0 : s0 + R.MAX_BATCH]
                 nb = R.batch_bucket(len(part))
                 pad = np.concatenate([part, np.repeat(part[:1], nb - len(part))]) if nb > len(part) else part
-                pj = jnp.asarray(pad.astype(np.int32))
-                counts = C.edge_counts(
-                    c["depth"][pj], c["origins"][pj], c["poses"][pj], jnp.full((nb,), mindex, jnp.int32),
-                    sc.arrays, {"depth": st["depth"], "residual": st["residual"]}, bank, params,
-                    roi=c["roi"], radius=sc.radius, pad=PAD,
-                )  # fmt: skip
-                out[s0 : s0 + len(part)] = np.asarray(counts)[: len(part)]
-                calls += 1
+                chunks.append((s0, len(part), self._count_chunk(c, sc, jnp.asarray(pad.astype(np.int32)), st, bank, params)))
+            for s0, n, counts in chunks:
+                out[s0 : s0 + n] = np.asarray(counts)[:n]
+            calls = len(chunks)
             counts = {k: out[:, i] for i, k in enumerate(C.COUNTS)}
             res = (st["n_residual"] - counts["res_explained"]) if residual else None
             self.stats["hypotheses"] += len(idx)

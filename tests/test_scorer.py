@@ -103,6 +103,21 @@ def test_streams_of_batch_sizes_do_not_recompile(setup, demo_models):
     assert after[2] - before[2] <= len(R.KERNELS)
 
 
+def test_candidate_subsets_score_as_fresh_renders(setup, demo_models):
+    """Subsets of a candidate set (every batch bucket) count exactly what rendering them anew does."""
+    s, h, T_ct, truth = setup
+    P = grid(demo_models["bowl"], T_ct, 300, 31)
+    cid = s.add_candidates(h, "bowl", P)
+    parent = [Placement.of("bottle", truth["bottle"])]
+    rng = np.random.default_rng(5)
+    for n in (3, 40, 150, 300):
+        idx = np.sort(rng.choice(300, n, replace=False))
+        got = s.score_candidates(cid, parent, idx).counts
+        ref = s.score(ScoreRequest(h, "bowl", P[idx], parent=parent)).counts
+        for k in got:
+            assert np.array_equal(got[k], ref[k]), (n, k)
+
+
 def test_baseline_counts_equal_the_scorer(setup, demo_models):
     pytest.importorskip("libusb_package")
     from perch_jax.baseline import BaselineScorer
