@@ -104,16 +104,20 @@ def test_streams_of_batch_sizes_do_not_recompile(setup, demo_models):
 
 
 def test_candidate_subsets_score_as_fresh_renders(setup, demo_models):
-    """Subsets of a candidate set (every batch bucket) count exactly what rendering them anew does."""
+    """Subsets of a candidate set (every batch bucket, and two chunks) count exactly what
+    rendering them anew does."""
     s, h, T_ct, truth = setup
-    P = grid(demo_models["bowl"], T_ct, 300, 31)
+    N = R.MAX_BATCH + 188
+    P = grid(demo_models["bowl"], T_ct, N, 31)
     cid = s.add_candidates(h, "bowl", P)
     parent = [Placement.of("bottle", truth["bottle"])]
     rng = np.random.default_rng(5)
-    for n in (3, 40, 150, 300):
-        idx = np.sort(rng.choice(300, n, replace=False))
+    for n in (3, 40, 150, 300, N):
+        idx = np.sort(rng.choice(N, n, replace=False))
         got = s.score_candidates(cid, parent, idx).counts
         ref = s.score(ScoreRequest(h, "bowl", P[idx], parent=parent)).counts
+        if n >= 40:  # the comparison is not vacuous: candidates seen, some hiding the bottle
+            assert got["n_visible"].sum() > 0 and got["n_occluding"].sum() > 0
         for k in got:
             assert np.array_equal(got[k], ref[k]), (n, k)
 
