@@ -467,12 +467,7 @@ class Scorer:
                     depth, origins, Pd, n = self._render_group(sc, mid, poses[part].astype(np.float32))
                     nb = depth.shape[0]
                     org = np.concatenate([origins, np.repeat(origins[:1], nb - len(origins), 0)]) if nb > len(origins) else origins
-                    models = jnp.full((nb,), self._dev[mid]["index"], jnp.int32)
-                    counts = C.edge_counts(
-                        depth, jnp.asarray(org), Pd, models, sc.arrays, {"depth": st["depth"], "residual": st["residual"]}, bank, params,
-                        roi=tuple(depth.shape[1:]), radius=sc.radius, pad=PAD,
-                    )  # fmt: skip
-                    out[part] = np.asarray(counts)[:n]
+                    out[part] = np.asarray(self._counts(sc, mid, depth, jnp.asarray(org), Pd, st, bank, params))[:n]
                     calls += 1
             counts = {k: out[:, i] for i, k in enumerate(C.COUNTS)}
             residual = (st["n_residual"] - counts["res_explained"]) if req.residual else None
@@ -514,13 +509,13 @@ class Scorer:
             }  # fmt: skip
             return cid
 
-    def _count_chunk(self, c: dict, sc: _Scene, pj, parent: dict, bank, params):
-        """Device counts (B, len(COUNTS)) of candidates pj (B,) int32 of set c against a parent."""
-        depth, origins, poses = _take(c["depth"], c["origins"], c["poses"], pj)
-        models = jnp.full(pj.shape, self._dev[c["model"]]["index"], jnp.int32)
+    def _counts(self, sc: _Scene, mid: str, depth, origins, poses, parent: dict, bank, params):
+        """Device counts (B, len(COUNTS)) of B renders of model mid, (B, h, w) depth in ROIs at
+        (B, 2) origins with (B, 4, 4) poses, each added to a parent state (see _parent_state)."""
+        models = jnp.full((depth.shape[0],), self._dev[mid]["index"], jnp.int32)
         return C.edge_counts(
             depth, origins, poses, models, sc.arrays, {"depth": parent["depth"], "residual": parent["residual"]}, bank, params,
-            roi=c["roi"], radius=sc.radius, pad=PAD,
+            roi=tuple(depth.shape[1:]), radius=sc.radius, pad=PAD,
         )  # fmt: skip
 
     def _render_all(self, sc, model_id, P):
@@ -564,15 +559,19 @@ class Scorer:
                 part = idx[s0 : s0 + R.MAX_BATCH]
                 nb = R.batch_bucket(len(part))
                 pad = np.concatenate([part, np.repeat(part[:1], nb - len(part))]) if nb > len(part) else part
-                chunks.append((s0, len(part), self._count_chunk(c, sc, jnp.asarray(pad.astype(np.int32)), st, bank, params)))
+                rows = _take(c["depth"], c["origins"], c["poses"], jnp.asarray(pad.astype(np.int32)))
+                chunks.append((s0, len(part), self._counts(sc, c["model"], *rows, st, bank, params)))
             for s0, n, counts in chunks:
                 out[s0 : s0 + n] = np.asarray(counts)[:n]
-            calls = len(chunks)
             counts = {k: out[:, i] for i, k in enumerate(C.COUNTS)}
             res = (st["n_residual"] - counts["res_explained"]) if residual else None
             self.stats["hypotheses"] += len(idx)
             return ScoreResult(
-                counts, res, sc.n_observed, sc.exact, {"seconds": time.perf_counter() - t0, "device_calls": calls, "hypotheses": len(idx)}
+                counts,
+                res,
+                sc.n_observed,
+                sc.exact,
+                {"seconds": time.perf_counter() - t0, "device_calls": len(chunks), "hypotheses": len(idx)},
             )
 
     def refine_poses(
