@@ -10,14 +10,14 @@ import time
 
 import numpy as np
 
-import perch_jax.render as R
+import perch_jax.geometry.render as R
 
 chunk, width = int(sys.argv[1]), int(sys.argv[2])
 R.BATCH_BUCKETS = tuple(b for b in (16, 64, 256, 512, 1024) if b <= chunk)
 R.MAX_BATCH = chunk
 
-from perch_jax import bench  # noqa: E402
-from perch_jax.scorer import Scorer, ScoreRequest  # noqa: E402
+from perch_jax.scoring import bench  # noqa: E402
+from perch_jax.scoring.scorer import Scorer, ScoreRequest  # noqa: E402
 
 rng = np.random.default_rng(0)
 models, _ = bench.load_bench_models(4)

@@ -18,10 +18,10 @@ import json
 import sys
 import time
 
-from perch_jax.bop import BopDataset, write_results
-from perch_jax.estimate_cli import run_image
-from perch_jax.evaluate import evaluate, format_tables
-from perch_jax.perch import EstimatorConfig
+from perch_jax.data.bop import BopDataset, write_results
+from perch_jax.data.evaluate import evaluate, format_tables
+from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.dataset import estimate_image
 
 
 def run_method(ds, scenes, method, a, out):
@@ -30,7 +30,7 @@ def run_method(ds, scenes, method, a, out):
         for i in ds.image_ids(s):
             ids = [g.obj_id for g in ds.ground_truth(s, i)]
             cfg = EstimatorConfig(method=method, time_limit=a.time_limit, w=a.w, alpha=a.alpha)
-            res, e, dt = run_image(ds, s, i, ids, cfg)
+            res, e, dt = estimate_image(ds, s, i, ids, cfg)
             ests += e
             print(
                 f"{method} scene {s} image {i}: {len(ids)} objects, {res.status}, {dt:.1f} s, not found {res.stats.get('not_found')}",

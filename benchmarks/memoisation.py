@@ -1,4 +1,4 @@
-"""Memoised counts (Perch.reuse) against full rescoring, side by side, on a BOP dataset.
+"""Memoised counts (SceneTree.reuse) against full rescoring, side by side, on a BOP dataset.
 
     python benchmarks/memoisation.py --bop DIR --scenes 6,7 [--method cperch] [--expansions 40]
 
@@ -15,8 +15,11 @@ import time
 
 import numpy as np
 
-from perch_jax.bop import BopDataset
-from perch_jax.perch import EstimatorConfig, Perch
+from perch_jax.data.bop import BopDataset
+from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.estimator import search
+from perch_jax.estimation.problem import set_up
+from perch_jax.estimation.tree import SceneTree
 
 
 def main():
@@ -31,13 +34,13 @@ def main():
     for s in (int(x) for x in a.scenes.split(",")):
         objs = [ds.load_model(g.obj_id) for g in ds.ground_truth(s, 0)]
         cfg = EstimatorConfig(method=a.method, time_limit=None, max_expansions=a.expansions)
-        P = Perch(ds.observation(s, 0), objs, cfg)
+        P = SceneTree(set_up(ds.observation(s, 0), objs, cfg))
         out = {}
         for reuse in (False, True, False, True):  # the first pair warms the compile caches
             P.forget()
             P.reuse = reuse
             t0 = time.perf_counter()
-            res = P.search(cfg.alpha, None)
+            res = search(P, cfg.alpha, None)
             out[reuse] = (res, P.hypotheses_scored, time.perf_counter() - t0)
         (a_res, a_n, a_t), (b_res, b_n, b_t) = out[False], out[True]
         same = a_res.cost == b_res.cost and a_res.path == b_res.path

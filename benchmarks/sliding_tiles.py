@@ -2,7 +2,7 @@
 
     python benchmarks/sliding_tiles.py [--n 7] [--instances 20] [--w 10] [--time 5] [--steps 150] [--scales 1,5,10,100] [--json]
 
-For every instance and every scale factor, the 8 database heuristics (perch_jax.search.tiles) are
+For every instance and every scale factor, the 8 database heuristics (benchmarks.tiles) are
 multiplied by the factor; original MHA* (w2 = min(2, sqrt(w)), w1 = w / w2, heuristics built
 with w1) and MHA*++ (heuristics built with w) get the same time limit; each database target has
 its stored path to the goal as a shortcut edge; the table counts instances solved within it.
@@ -14,12 +14,16 @@ anchor heuristic alone is the reference that original MHA* degrades towards.
 import argparse
 import json
 import math
+import pathlib
+import sys
 import time
 
 import numpy as np
 
 from perch_jax.search import Limits, astar, improved_mha_star, mha_star
-from perch_jax.search.tiles import database_heuristics, random_instance
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+from benchmarks.tiles import database_heuristics, random_instance  # noqa: E402
 
 
 def main():

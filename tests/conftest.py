@@ -26,22 +26,22 @@ def ycbv_dir():
 
 @pytest.fixture(scope="session")
 def demo_paths(tmp_path_factory):
-    from perch_jax.shapes import write_demo_objects
+    from perch_jax.geometry.shapes import write_demo_objects
 
     return write_demo_objects(tmp_path_factory.mktemp("demo-objects"))
 
 
 @pytest.fixture(scope="session")
 def demo_models(demo_paths):
-    from perch_jax.models import load_model
-    from perch_jax.shapes import demo_symmetry
+    from perch_jax.geometry.models import load_model
+    from perch_jax.geometry.shapes import demo_symmetry
 
     return {n: load_model(p, units="m", symmetry=demo_symmetry(n)) for n, p in demo_paths.items()}
 
 
 @pytest.fixture(scope="session")
 def camera():
-    from perch_jax.camera import Camera
+    from perch_jax.geometry.camera import Camera
 
     return Camera(*YCBV_K, 640, 480)
 
@@ -68,3 +68,14 @@ def embree_depth(mesh, pose: np.ndarray, cam) -> np.ndarray:
     out = np.zeros(len(dirs))
     out[idx] = (loc @ pose[:3, :3].T + pose[:3, 3])[:, 2]
     return out.reshape(cam.height, cam.width)
+
+
+def plane_error(table, T_ct):
+    """(angle in degrees, offset at the true origin, offset error) of an estimated table against the true camera-from-table."""
+    import math
+
+    n_true = T_ct[:3, :3] @ np.array([0, 0, 1.0])
+    d_true = -float(n_true @ T_ct[:3, 3])
+    ang = math.degrees(math.acos(np.clip(table.normal @ n_true, -1, 1)))
+    # offset error: distance along the normal at the true origin
+    return ang, abs(table.normal @ T_ct[:3, 3] + table.offset), abs(table.offset - d_true)

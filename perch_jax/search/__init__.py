@@ -4,7 +4,10 @@ A*, weighted A* without re-expansions, the original shared MHA*, and Improved MH
 Focal-MHA*, Unconstrained-MHA*), all with lazy edge evaluation, anytime incumbents, limits,
 deterministic tie-breaking and statistics. A problem provides ``start``, ``is_goal(s)``,
 ``successors(s) -> Successors`` (a batch of children with edge costs) and, for lazy edges,
-``evaluate(parent, child) -> cost``.
+``evaluate(parent, child) -> cost``. The sliding-tile benchmark domain lives in
+``benchmarks/tiles.py``, outside the library.
+
+May import: nothing of perception (``perch_jax.errors`` at most).
 """
 
 from perch_jax.search.astar import astar

@@ -1,0 +1,80 @@
+"""``perch-jax estimate``: estimate object poses in one image of a BOP dataset and write BOP results."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+
+from perch_jax.cli.output import parse_ids, say
+from perch_jax.errors import InputError
+
+
+def add_parser(sub) -> None:
+    x = sub.add_parser("estimate", help="estimate object poses in one image of a BOP dataset")
+    x.add_argument("--bop", required=True, help="BOP dataset folder")
+    x.add_argument("--scene-id", type=int, required=True)
+    x.add_argument("--im-id", type=int, required=True)
+    x.add_argument("--obj-ids", help="comma-separated object ids (repeat an id for replicates); default: the ground truth's")
+    x.add_argument("--mask", help="PNG: non-zero pixels form the workspace")
+    x.add_argument("--clutter", type=float, help="C-PERCH clutter penalty alpha (implies --method cperch for perch)")
+    x.add_argument("--w", type=float, default=2.0, help="suboptimality bound of the search (default 2)")
+    x.add_argument("--time-limit", type=float, default=30.0, help="seconds (default 30)")
+    x.add_argument("--method", default="cperch", choices=["perch", "cperch", "d2p", "greedy", "bficp"])
+    x.add_argument("--detections", help="JSON list of {label, box: [x0, y0, x1, y1], confidence} for d2p")
+    x.add_argument("--grid-step", type=float, default=0.04, help="x-y discretisation in metres (default 0.04)")
+    x.add_argument("--yaw-step", type=float, default=22.5, help="yaw discretisation in degrees (default 22.5)")
+    x.add_argument("--out", required=True, help="results CSV (BOP format)")
+    x.set_defaults(fn=run)
+
+
+def _mask(path: str) -> np.ndarray:
+    from PIL import Image
+
+    p = pathlib.Path(path)
+    if not p.exists():
+        raise InputError("mask", f"no such file: {p}")
+    mask = np.asarray(Image.open(p)) > 0
+    return mask.any(-1) if mask.ndim == 3 else mask
+
+
+def _detections(path: str) -> list:
+    p = pathlib.Path(path)
+    if not p.exists():
+        raise InputError("detections", f"no such file: {p}")
+    try:
+        detections = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError("detections", f"{p} is not valid JSON: {e}") from None
+    if not isinstance(detections, list) or not all(isinstance(d, dict) and {"label", "box"} <= set(d) for d in detections):
+        raise InputError("detections", "expected a JSON list of {label, box: [x0, y0, x1, y1], confidence}")
+    return detections
+
+
+def run(args) -> int:
+    from perch_jax.data.bop import BopDataset, write_results
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.dataset import estimate_image
+
+    ds = BopDataset(args.bop)
+    ds.scene_dir(args.scene_id)
+    if args.im_id not in ds.image_ids(args.scene_id):
+        raise InputError("im_id", f"image {args.im_id} is not in scene {args.scene_id}")
+    obj_ids = parse_ids(args.obj_ids, "obj_ids") if args.obj_ids else [g.obj_id for g in ds.ground_truth(args.scene_id, args.im_id)]
+    mask = _mask(args.mask) if args.mask else None
+    detections = _detections(args.detections) if args.detections else None
+    cfg = EstimatorConfig(
+        method=args.method, w=args.w, time_limit=args.time_limit, alpha=args.clutter if args.clutter is not None else 0.5,
+        detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step,
+    )  # fmt: skip
+    if args.clutter is not None and args.method == "perch":
+        cfg.method = "cperch"
+    res, ests, dt = estimate_image(ds, args.scene_id, args.im_id, obj_ids, cfg, mask=mask, progress=say)
+    write_results(args.out, ests)
+    for o in res.objects:
+        say(f"{o.model}: x {o.x:+.3f} y {o.y:+.3f} m, yaw {np.degrees(o.yaw):+6.1f} deg, rest {o.rest}, cost {o.cost:.3f}")
+    if res.stats.get("not_found"):
+        say(f"not found: {', '.join(res.stats['not_found'])}")
+    print(f"{args.out}: {len(ests)} estimates, status {res.status}, cost {res.cost:.4f}, bound {res.bound:.3g}, {dt:.1f} s")
+    return 0

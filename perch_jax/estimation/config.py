@@ -1,0 +1,168 @@
+"""What the estimator takes and gives: its configuration, D2P detections, and the result types."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from perch_jax.errors import InputError
+
+METHODS = ("perch", "cperch", "d2p", "greedy", "bficp")
+
+
+@dataclasses.dataclass
+class Detection:
+    """A 2-D detection for D2P: a model id, a box (x0, y0, x1, y1) in full-resolution pixels, a confidence."""
+
+    label: str
+    box: tuple[float, float, float, float]
+    confidence: float = 1.0
+
+
+def parse_detection(d) -> Detection:
+    if isinstance(d, Detection):
+        det = d
+    else:
+        try:
+            det = Detection(str(d["label"]), tuple(float(v) for v in d["box"]), float(d.get("confidence", 1.0)))
+        except (KeyError, TypeError, ValueError, AttributeError):
+            raise InputError("detections", f"expected {{label, box: [x0, y0, x1, y1], confidence}}, got {d!r}") from None
+    if len(det.box) != 4 or not all(math.isfinite(v) for v in det.box) or not (det.box[0] < det.box[2] and det.box[1] < det.box[3]):
+        raise InputError("detections.box", f"expected [x0, y0, x1, y1] with x0 < x1 and y0 < y1, got {det.box}")
+    if not 0 <= det.confidence <= 1:
+        raise InputError("detections.confidence", f"must be in [0, 1], got {det.confidence}")
+    return det
+
+
+@dataclasses.dataclass
+class EstimatorConfig:
+    """Estimator settings (defaults follow the thesis where it gives them).
+
+    method: "perch", "cperch" (clutter mode), "d2p" (PERCH guided by ``detections``), and the
+    baselines "greedy" (best single-object pose per object) and "bficp" (brute-force ICP without
+    rendering, Sec. 3.6.3).
+    w: suboptimality bound of Focal-MHA*. grid_step: x-y discretisation (m); yaw_step_deg: yaw
+    discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
+    alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
+    time_limit: seconds for the search (the best scene found so far is returned); clutter: for
+    "d2p", search in C-PERCH mode; max_edge_cost: successors dearer than this (at their grid pose,
+    before refinement) are dropped; null_cost: the cost of declaring an object not found (with
+    normalised costs, 1.0 is the cost of an object placed where nothing was observed);
+    min_support: a hypothesis is kept when at least this fraction of its camera-facing surface
+    samples found an observed surface point within half a grid step after refinement.
+    """
+
+    method: str = "cperch"
+    w: float = 2.0
+    grid_step: float = 0.04
+    yaw_step_deg: float = 22.5
+    delta: float = 0.005
+    alpha: float = 0.5
+    alpha_sweep: tuple[float, ...] | None = None
+    normalize: bool = True
+    icp: bool = True
+    icp_iterations: int = 15
+    time_limit: float | None = 30.0
+    max_expansions: int | None = None
+    scoring_width: int = 160
+    occlusion_tolerance: float = 0.05
+    min_visible: float = 0.05
+    collision_tolerance: float = 0.006
+    detections: list | None = None
+    detection_threshold: float = 0.2
+    detection_radius: float = 0.05
+    clutter: bool = True
+    max_hypotheses: int = 60000
+    max_edge_cost: float = 1.5
+    null_cost: float = 1.0
+    min_support: float = 0.05
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise InputError("method", f"must be one of {METHODS}, got {self.method!r}")
+        if not self.w >= 1:
+            raise InputError("w", f"must be >= 1, got {self.w}")
+        if not 0.002 <= self.grid_step <= 0.2:
+            raise InputError("grid_step", f"must be between 2 mm and 20 cm (in metres), got {self.grid_step}")
+        if not 1 <= self.yaw_step_deg <= 180:
+            raise InputError("yaw_step_deg", f"must be between 1 and 180 degrees, got {self.yaw_step_deg}")
+        if self.alpha < 0:
+            raise InputError("alpha", "must be >= 0")
+        if self.time_limit is not None and self.time_limit <= 0:
+            raise InputError("time_limit", "must be positive")
+        if self.method == "d2p" and not self.detections:
+            raise InputError("detections", "D2P needs detections (label, box, confidence)")
+
+    @property
+    def clutter_mode(self) -> bool:
+        return self.method == "cperch" or (self.method in ("d2p", "greedy", "bficp") and self.clutter)
+
+
+@dataclasses.dataclass
+class ObjectEstimate:
+    """One estimated object."""
+
+    model: str
+    pose: np.ndarray  # (4, 4) camera-from-model, metres
+    pose_table: np.ndarray  # (4, 4) table-from-model
+    rest: int
+    x: float
+    y: float
+    yaw: float
+    cost: float  # its edge cost
+    terms: dict  # the counts behind it (j_r, j_o, n_r, n_o, n_clutter, ...)
+    refined: bool
+
+    def to_dict(self) -> dict:
+        return {
+            "model": self.model,
+            "pose": self.pose.tolist(),
+            "pose_table": self.pose_table.tolist(),
+            "rest": self.rest,
+            "x": self.x,
+            "y": self.y,
+            "yaw": self.yaw,
+            "cost": self.cost,
+            "terms": {k: int(v) if isinstance(v, (int, np.integer)) else v for k, v in self.terms.items()},
+            "refined": self.refined,
+        }
+
+
+@dataclasses.dataclass
+class Result:
+    """What ``estimate`` returns.
+
+    status: "solved" (within the bound), "time_limit"/"expansion_limit" (best found so far), or
+    "fallback" (the search found no complete scene in time: one completed depth first, see
+    ``estimator.dive``, is returned).
+    bound: proven factor cost <= bound * best cost over the grid hypotheses (inf when unknown).
+    """
+
+    objects: list[ObjectEstimate]
+    cost: float
+    bound: float
+    status: str
+    method: str
+    camera_from_table: np.ndarray
+    explanation: dict  # Eq. 3.1 on the final scene: j_o, j_r, n_observed, n_rendered
+    depth: np.ndarray  # (h, w) reconstructed scoring-resolution depth (0 where empty)
+    observed: np.ndarray  # (h, w) the scored observation (object points only)
+    stats: dict
+    particles: list = dataclasses.field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "status": self.status,
+            "method": self.method,
+            "cost": self.cost,
+            "bound": self.bound,
+            "objects": [o.to_dict() for o in self.objects],
+            "camera_from_table": self.camera_from_table.tolist(),
+            "explanation": {k: v for k, v in self.explanation.items() if k != "depth"},
+            "stats": self.stats,
+            "particles": [
+                {"weight": p["weight"], "alphas": p["alphas"], "objects": [o.to_dict() for o in p["objects"]]} for p in self.particles
+            ],
+        }

@@ -1,0 +1,32 @@
+"""Estimating an image of a BOP dataset: its models loaded once, its answer as BOP result rows."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from perch_jax.data.bop import BopDataset, Estimate
+from perch_jax.estimation.estimator import estimate
+
+
+def estimate_image(ds: BopDataset, scene_id: int, im_id: int, obj_ids: list[int], cfg, mask=None, progress=None):
+    """Estimate ``obj_ids`` (repeat an id for replicates) in one image. Returns (Result, [Estimate], seconds).
+
+    Each estimate's BOP score is 1 / (1 + its edge cost) (0 for a non-finite cost); its time is
+    the whole image's.
+    """
+    models = {}
+    for oid in obj_ids:
+        if oid not in models:
+            models[oid] = ds.load_model(oid)
+    objs = [models[o] for o in obj_ids]
+    t0 = time.perf_counter()
+    res = estimate(ds.observation(scene_id, im_id), objs, cfg, mask=mask, progress=progress)
+    dt = time.perf_counter() - t0
+    by_name = {m.name: oid for oid, m in models.items()}
+    ests = [
+        Estimate(scene_id, im_id, by_name[o.model], float(1.0 / (1.0 + max(o.cost, 0.0))) if np.isfinite(o.cost) else 0.0, o.pose, dt)
+        for o in res.objects
+    ]
+    return res, ests, dt

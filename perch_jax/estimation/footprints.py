@@ -1,0 +1,74 @@
+"""Object footprints on the table: convex hulls of a resting model, and collision tests between them.
+
+Successors whose footprint overlaps a placed object's by more than a tolerance are pruned before
+they are scored (two solid objects cannot stand in the same place on the table).
+
+Shapes: N footprints of V = HULL_VERTICES vertices, (N, V, 2) float64 table-frame x-y (m).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from perch_jax.geometry.models import ObjectModel
+
+HULL_VERTICES = 24
+
+
+def hulls(model: ObjectModel, rest_T: np.ndarray, yaws: np.ndarray) -> np.ndarray:
+    """(len(yaws), HULL_VERTICES, 2) footprint polygons (table x-y, model origin at 0)."""
+    v = model.mesh.vertices @ rest_T[:3, :3].T + rest_T[:3, 3]
+    xy = v[:, :2]
+    h = xy[ConvexHull(xy).vertices]
+    if len(h) > HULL_VERTICES:
+        h = h[np.linspace(0, len(h) - 1, HULL_VERTICES).round().astype(int)]
+    h = np.concatenate([h, np.repeat(h[-1:], HULL_VERTICES - len(h), 0)])
+    out = []
+    for a in yaws:
+        c, s = math.cos(a), math.sin(a)
+        out.append(h @ np.array([[c, -s], [s, c]]).T)
+    return np.stack(out)
+
+
+def overlaps(polys: np.ndarray, other: np.ndarray, tol: float) -> np.ndarray:
+    """(N,) whether each convex polygon in (N, V, 2) overlaps ``other`` (V2, 2) by more than tol."""
+
+    def normals(p):
+        e = np.roll(p, -1, axis=-2) - p
+        return np.stack([-e[..., 1], e[..., 0]], -1)
+
+    na = normals(polys)  # (N, V, 2)
+    nb = normals(other)  # (V2, 2)
+    la = np.linalg.norm(na, axis=-1, keepdims=True)
+    lb = np.linalg.norm(nb, axis=-1, keepdims=True)
+    na = na / np.maximum(la, 1e-12)
+    nb = nb / np.maximum(lb, 1e-12)
+    # axes of each polygon: project both polygons, look for a gap wider than -tol (overlap < tol)
+    # (broadcast products, not einsum: these are tiny contractions that einsum runs slowly)
+    pa = polys[..., 0][:, :, None] * na[..., 0][:, None, :] + polys[..., 1][:, :, None] * na[..., 1][:, None, :]  # (N, V, V axes)
+    pb = other[:, 0][None, :, None] * na[..., 0][:, None, :] + other[:, 1][None, :, None] * na[..., 1][:, None, :]  # (N, V2, V axes)
+    sep_a = (pa.max(1) < pb.min(1) + tol) | (pb.max(1) < pa.min(1) + tol)
+    sep_a &= la[..., 0] > 1e-12
+    qa = polys @ nb.T  # (N, V, V2 axes)
+    qb = other @ nb.T  # (V2, V2 axes)
+    sep_b = (qa.max(1) < qb.min(0) + tol) | (qb.max(0) < qa.min(1) + tol)
+    sep_b &= (lb[:, 0] > 1e-12)[None, :]
+    return ~(sep_a.any(1) | sep_b.any(1))
+
+
+def colliding(hulls: np.ndarray, centres: np.ndarray, radii: np.ndarray, polys: list, tol: float) -> np.ndarray:
+    """(N,) whether each footprint in (N, V, 2) overlaps any of ``polys`` by more than tol.
+
+    A bounding-disc test first: only the few footprints near a placed object get the exact test.
+    """
+    out = np.zeros(len(hulls), bool)
+    for poly in polys:
+        pc = poly.mean(0)
+        pr = float(np.linalg.norm(poly - pc, axis=1).max())
+        near = np.flatnonzero(np.linalg.norm(centres - pc, axis=1) < radii + pr - tol)
+        if near.size:
+            out[near] |= overlaps(hulls[near], poly, tol)
+    return out

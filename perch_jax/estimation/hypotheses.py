@@ -1,0 +1,168 @@
+"""Hypothesis generation (thesis Sec. 3.6.2): every model's grid poses, refined by ICP and rendered once.
+
+For every model, every resting pose x a grid of (x, y) cells near the observed points x yaws
+(fewer for symmetric objects). With ``icp`` every grid hypothesis is refined against the
+observation in one batch (the scorer's planar ICP), those that found no observed surface to lock
+onto are dropped, and of each group that converged to the same place the best-supported one is
+kept. The survivors are rendered once, as a scorer candidate set per model; the scene tree then
+composes those memoised renders with each parent's depth.
+
+Every hypothesis has a global id (gid); each model also gets one "not found" placement, so the
+search can always complete a scene.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from perch_jax.errors import InputError
+from perch_jax.estimation.footprints import hulls as footprint_hulls
+from perch_jax.geometry.models import ObjectModel
+from perch_jax.geometry.volume import sample_surface
+from perch_jax.scene.table import table_poses
+
+
+@dataclasses.dataclass
+class Hypotheses:
+    """The rendered hypotheses of every model.
+
+    Attributes:
+      cand: model name -> dict of its candidate set: ``cid`` (the scorer's id), and per hypothesis
+        (N,) ``rest``, ``x``, ``y``, ``yaw``; (N, 4, 4) ``table`` (table-from-model) and ``camera``
+        (camera-from-model) poses; (N, V, 2) ``hulls`` (footprints) with their ``hull_centre``
+        (N, 2) and ``hull_radius`` (N,); ``base`` (the gid of its first hypothesis) and ``n``.
+      gid_of: gid -> (model name, index in its set; -1 for the model's "not found" placement).
+      null_gid: model name -> the gid of its "not found" placement.
+      n: the number of hypotheses (not-found placements excluded).
+    """
+
+    cand: dict
+    gid_of: list
+    null_gid: dict
+    n: int
+
+
+def yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> float:
+    """The declared symmetry's yaw period in a resting pose, if it holds about the model origin.
+
+    A symmetry is declared about an axis through the model origin; many meshes are not centred
+    on their symmetry axis (YCB-Video's sugar box is off by 6 mm), and then turning by the period
+    about the origin moves the object. Such a period is not used (all yaws are searched): the
+    surface turned by the period must lie within ``tol`` (95th percentile) of the original.
+    Continuous symmetry (one yaw) is kept: an off-centre axis is then only a shift, which the
+    x-y grid and ICP absorb.
+    """
+    period = model.symmetry.yaw_period(rest_T[:3, :3])
+    if not 0 < period < 2 * math.pi - 1e-9:
+        return period
+    pts, _ = sample_surface(model.mesh, 2000, np.random.default_rng(0))
+    p = pts @ rest_T[:3, :3].T
+    c, sn = math.cos(period), math.sin(period)
+    q = p @ np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1]]).T
+    d, _ = cKDTree(p).query(q)
+    return period if float(np.percentile(d, 95)) <= tol else 2 * math.pi
+
+
+def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: float):
+    """(rest, x, y, yaw, hulls) of the model's grid hypotheses: cells whose footprint disc holds observed points."""
+    rests, X, Y, A, hulls = [], [], [], [], []
+    for k, T in enumerate(model.resting.transforms):
+        period = yaw_period(model, T)
+        yaws = np.array([0.0]) if period == 0 else np.arange(0, period - 1e-9, math.radians(yaw_step_deg))
+        fp = footprint_hulls(model, T, np.array([0.0]))[0]
+        radius = float(np.linalg.norm(fp, axis=1).max())
+        near = np.array([len(r) > 0 for r in tree.query_ball_point(cells, radius)])
+        c = cells[near]
+        H = footprint_hulls(model, T, yaws)  # (Y, V, 2)
+        for iy, a in enumerate(yaws):
+            rests.append(np.full(len(c), k))
+            X.append(c[:, 0])
+            Y.append(c[:, 1])
+            A.append(np.full(len(c), a))
+            hulls.append(H[iy][None] + c[:, None, :])
+    rests, X, Y, A = (np.concatenate(v) if v else np.zeros(0) for v in (rests, X, Y, A))
+    return rests, X, Y, A, (np.concatenate(hulls) if hulls else np.zeros((0, 0, 2)))
+
+
+def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls):
+    """Refine every grid hypothesis against the observation (Sec. 3.6.2), batched; drop those that
+    found no observed surface to lock onto; keep one of each group that converged to the same place."""
+    Tt = table_poses(model.resting.transforms, rests.astype(int), X, Y, A)
+    motion, matches, facing = scorer.refine_poses(
+        scene, name, T_ct @ Tt, np.stack([X, Y], 1), T_ct,
+        max_dist=cfg.grid_step / 2, max_shift=cfg.grid_step / 2, max_turn=math.radians(cfg.yaw_step_deg) / 2,
+        iterations=cfg.icp_iterations,
+    )  # fmt: skip
+    alive = matches >= np.maximum(8, cfg.min_support * facing)
+    rests, X, Y, A, hulls, motion, matches = (v[alive] for v in (rests, X, Y, A, hulls, motion, matches))
+    moved = matches >= 10
+    dx, dy, dth = (np.where(moved, motion[:, k], 0.0) for k in range(3))
+    X, Y, A = X + dx, Y + dy, A + dth
+    cs, sn = np.cos(dth), np.sin(dth)
+    rel = hulls - np.stack([X - dx, Y - dy], 1)[:, None, :]
+    hulls = (
+        np.stack([cs[:, None] * rel[..., 0] - sn[:, None] * rel[..., 1], sn[:, None] * rel[..., 0] + cs[:, None] * rel[..., 1]], -1)
+        + np.stack([X, Y], 1)[:, None, :]
+    )
+    key = np.stack([rests, np.round(X / 0.01), np.round(Y / 0.01), np.round((A % (2 * np.pi)) / (math.radians(cfg.yaw_step_deg) / 4))], 1)
+    # of each group, keep the hypothesis with the most correspondences (the best fit)
+    by_fit = np.argsort(-matches, kind="stable")
+    _, first = np.unique(key[by_fit], axis=0, return_index=True)
+    first = np.sort(by_fit[first])
+    return rests[first], X[first], Y[first], A[first], hulls[first]
+
+
+def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.ndarray, cloud_xy: np.ndarray, say, t0: float) -> Hypotheses:
+    """Generate, refine and render every model's hypotheses (see the module docstring).
+
+    Args:
+      scorer, scene: the scorer and its scene id (the object points of the frame).
+      models: model name -> ObjectModel (each model once, replicates share its hypotheses).
+      cfg: the EstimatorConfig; region: table-frame (x_min, x_max, y_min, y_max) search region.
+      T_ct: (4, 4) camera-from-table; cloud_xy: (P, 2) table-frame x-y of the observed object points.
+      say, t0: progress callback and the estimate's start time (for its messages).
+    """
+    x0, x1, y0, y1 = region
+    xs = np.arange(x0, x1 + 1e-9, cfg.grid_step)
+    ys = np.arange(y0, y1 + 1e-9, cfg.grid_step)
+    GX, GY = np.meshgrid(xs, ys, indexing="ij")
+    cells = np.stack([GX.reshape(-1), GY.reshape(-1)], 1)
+    tree = cKDTree(cloud_xy)
+    cand, gid_of, total = {}, [], 0
+    for name, m in models.items():
+        rests, X, Y, A, hulls = _grid(m, cells, tree, cfg.yaw_step_deg)
+        if len(X) == 0:
+            raise InputError("objects", f"no hypothesis of {name} fits the observed points")
+        if cfg.icp:
+            rests, X, Y, A, hulls = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls)
+        if len(X) == 0:
+            raise InputError("objects", f"no hypothesis of {name} fits the observed points")
+        Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)
+        cid = scorer.add_candidates(scene, name, T_ct @ Tt)
+        base = len(gid_of)
+        gid_of += [(name, i) for i in range(len(X))]
+        hc = hulls.mean(1)
+        cand[name] = {
+            "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": T_ct @ Tt,
+            "hulls": hulls, "hull_centre": hc, "hull_radius": np.linalg.norm(hulls - hc[:, None], axis=-1).max(1),
+            "base": base, "n": len(X),
+        }  # fmt: skip
+        total += len(X)
+    if total > cfg.max_hypotheses:
+        raise InputError(
+            "grid_step", f"{total} hypotheses exceed max_hypotheses={cfg.max_hypotheses}; use a coarser grid or a smaller region"
+        )
+    # One "not found" placement per model: the search can always complete a scene, an object
+    # that fits nowhere costing as much as the worst placement allowed.
+    null_gid = {}
+    for name in models:
+        null_gid[name] = len(gid_of)
+        gid_of.append((name, -1))
+    per_model = ", ".join(f"{n}: {c['n']}" for n, c in cand.items())
+    say(f"{total} hypotheses rendered ({per_model}) [{time.perf_counter() - t0:.1f} s]")
+    return Hypotheses(cand, gid_of, null_gid, total)

@@ -1,0 +1,118 @@
+"""PERCH set-up (thesis Sec. 3.6.2): one estimation problem, ready to search.
+
+:func:`set_up` checks the models, finds the table (or takes ``camera_from_table``), keeps the
+points standing on it, registers the object points as a scorer scene and generates the
+hypotheses (:mod:`perch_jax.estimation.hypotheses`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import Counter
+
+import numpy as np
+
+from perch_jax.errors import InputError
+from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.hypotheses import Hypotheses, build_hypotheses
+from perch_jax.estimation.icp import ObservedCloud
+from perch_jax.geometry.camera import Camera
+from perch_jax.geometry.models import ObjectModel
+from perch_jax.scene.observation import Observation
+from perch_jax.scene.preprocess import Preprocessed, preprocess
+from perch_jax.scene.support import Table, estimate_table
+from perch_jax.scene.table import check_rigid
+from perch_jax.scoring.scorer import Scorer
+
+
+@dataclasses.dataclass
+class Problem:
+    """One frame and its models, set up for the search.
+
+    Attributes:
+      cfg: the configuration; say: progress callback; t0: when set-up began (perf_counter).
+      models: the objects to place, replicates repeated; counts: model name -> how many;
+        unique: model name -> ObjectModel; K: number of objects.
+      pre: the preprocessed frame (table, object points, region).
+      T_ct, T_tc: (4, 4) camera-from-table and its inverse.
+      scorer, scene: the scorer and the id of the frame's scene in it; cam: the scoring-resolution
+        camera; n_obs: observed points at scoring resolution.
+      cloud: the observed object points in the table frame (KD-tree for ICP).
+      hyp: the rendered hypotheses.
+    """
+
+    cfg: EstimatorConfig
+    say: object
+    t0: float
+    models: list
+    counts: Counter
+    unique: dict
+    K: int
+    pre: Preprocessed
+    T_ct: np.ndarray
+    T_tc: np.ndarray
+    scorer: Scorer
+    scene: int
+    cam: Camera
+    n_obs: int
+    cloud: ObservedCloud
+    hyp: Hypotheses
+
+    def to_table(self, pts_cam: np.ndarray) -> np.ndarray:
+        """(N, 3) camera-frame points in the table frame."""
+        return to_table(self.T_tc, pts_cam)
+
+
+def to_table(T_tc: np.ndarray, pts_cam: np.ndarray) -> np.ndarray:
+    return pts_cam @ T_tc[:3, :3].T + T_tc[:3, 3]
+
+
+def given_table(camera_from_table, shape) -> Table:
+    """The support plane of a user-given camera-from-table transform (no plane estimation)."""
+    T = check_rigid(camera_from_table, "camera_from_table")
+    n = T[:3, 2]
+    return Table(n, -float(n @ T[:3, 3]), T, np.zeros(shape, bool), np.zeros((0, 2)), 0.0)
+
+
+def set_up(
+    observation: Observation,
+    objects,
+    config: EstimatorConfig,
+    *,
+    camera_from_table=None,
+    mask=None,
+    bounds=None,
+    scorer=None,
+    progress=None,
+) -> Problem:
+    """Validate, find the table, preprocess, register the scene and build the hypotheses."""
+    config.validate()
+    say = progress or (lambda s: None)
+    t0 = time.perf_counter()
+    models: list[ObjectModel] = list(objects)
+    if not models:
+        raise InputError("objects", "give at least one object model")
+    for m in models:
+        if not isinstance(m, ObjectModel):
+            raise InputError("objects", f"expected ObjectModel instances, got {type(m).__name__}")
+    unique = {m.name: m for m in models}
+    table = given_table(camera_from_table, observation.depth.shape) if camera_from_table is not None else estimate_table(observation)
+    pre = preprocess(observation, table, mask=mask, bounds=bounds)
+    T_ct = pre.table.camera_from_table
+    T_tc = np.linalg.inv(T_ct)
+    say(
+        f"table found; {int(pre.objects.sum())} object points; region x {pre.region[0]:.2f}..{pre.region[1]:.2f} m, y {pre.region[2]:.2f}..{pre.region[3]:.2f} m"
+    )
+    scorer = scorer or Scorer()
+    for m in unique.values():
+        scorer.add_model(m)
+    scene = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.scoring_width)
+    sc = scorer.scene(scene)
+    pts = sc.camera.backproject(sc.depth)[sc.depth > 0]
+    cloud = ObservedCloud(to_table(T_tc, pts))
+    hyp = build_hypotheses(scorer, scene, unique, config, pre.region, T_ct, cloud.points[:, :2], say, t0)
+    counts = Counter(m.name for m in models)
+    return Problem(
+        config, say, t0, models, counts, unique, len(models), pre, T_ct, T_tc, scorer, scene, sc.camera, sc.n_observed, cloud, hyp
+    )

@@ -1,0 +1,261 @@
+"""The Monotone Scene Generation Tree (thesis Sec. 3.3-3.5, 4.2, 4.5) as a search problem.
+
+A state is a sequence of placed candidates (equality is set equality); a successor adds one
+object that does not occlude the scene so far (R_{i-1} subset of R_i, Eq. 3.4). Successor costs
+come as one batch per expanded state: the memoised renders are composed with the parent by min
+and scored (Eq. 3.5; C-PERCH Eq. 4.2 with clutter), normalised (Sec. 4.5.3). Successors whose
+footprint collides with a placed object, or that would be hidden entirely behind placed objects,
+are pruned. Costs are lazy (Sec. 4.5.2): a successor carries the cost of its grid pose; when it is
+about to be expanded, its new object is refined by local ICP of its visible part (matches within
+half the grid step, Sec. 3.6.2), re-rendered and re-scored, and the better of the two poses is
+kept. Counts of earlier expansions are reused where they cannot have changed
+(:mod:`perch_jax.estimation.memo`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+
+from perch_jax.estimation import memo
+from perch_jax.estimation.footprints import colliding
+from perch_jax.estimation.icp import apply_3dof, icp_3dof
+from perch_jax.estimation.problem import Problem
+from perch_jax.scoring.scorer import Placement, ScoreRequest
+from perch_jax.search import Successors
+
+
+class State:
+    """A set of placed candidates (order kept for display; equality is set equality)."""
+
+    __slots__ = ("gids", "key")
+
+    def __init__(self, gids: tuple):
+        self.gids = gids
+        self.key = frozenset(gids)
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return self.key == other.key
+
+    def __len__(self):
+        return len(self.gids)
+
+    def __repr__(self):
+        return f"State{self.gids}"
+
+
+class SceneTree:
+    """The search problem over one :class:`Problem` (``start``, ``is_goal``, ``successors``,
+    ``evaluate`` for lazy edges), with the costs of the current alpha (:meth:`use_alpha`)."""
+
+    def __init__(self, problem: Problem):
+        p = self.problem = problem
+        self.cfg, self.scorer, self.scene, self.cam, self.K, self.n_obs = p.cfg, p.scorer, p.scene, p.cam, p.K, p.n_obs
+        self.cand, self.gid_of, self.null_gid = p.hyp.cand, p.hyp.gid_of, p.hyp.null_gid
+        self.batches: dict = {}  # parent key -> memo.Batch of its expansion
+        self.reuse = True  # reuse counts of earlier expansions where they cannot have changed (exact)
+        self.null_cost: dict = {}  # (parent key, model) -> cost of its "not found" placement
+        # alpha -> its (refined, terms): (parent key, gid) -> refined table pose, and -> counts of
+        # refined placements. A refinement is kept if it is cheaper at that alpha, so each alpha
+        # of a sweep has its own; use_alpha makes one current as self.refined / self.terms.
+        self._by_alpha: dict = {}
+        self.use_alpha(p.cfg.alpha)
+        self.hypotheses_scored = 0
+        self.not_found: list[str] = []
+
+    def use_alpha(self, alpha: float) -> None:
+        """Make alpha current: its costs, and the refinements its searches kept."""
+        self.alpha = alpha
+        self.refined, self.terms = self._by_alpha.setdefault(alpha, ({}, {}))
+
+    def forget(self) -> None:
+        """Drop what earlier searches memoised (for comparisons that must start afresh)."""
+        self.batches, self._by_alpha, self.null_cost, self.hypotheses_scored = {}, {}, {}, 0
+        self.use_alpha(self.alpha)
+
+    # -- states ----------------------------------------------------------------------------
+
+    def placement(self, parent_key: frozenset, gid: int) -> tuple[str, np.ndarray, np.ndarray, bool]:
+        """(model, camera pose, table pose, refined?) of candidate gid added to parent_key (poses
+        None for a "not found" placement)."""
+        name, i = self.gid_of[gid]
+        if i < 0:
+            return name, None, None, False
+        r = self.refined.get((parent_key, gid))
+        if r is not None:
+            return name, self.problem.T_ct @ r, r, True
+        c = self.cand[name]
+        return name, c["camera"][i], c["table"][i], False
+
+    def placements(self, state: State) -> list[Placement]:
+        out, prefix = [], []
+        for gid in state.gids:
+            name, P, _, _ = self.placement(frozenset(prefix), gid)
+            if P is not None:
+                out.append(Placement.of(name, P))
+            prefix.append(gid)
+        return out
+
+    def remaining(self, state: State) -> Counter:
+        have = Counter(self.gid_of[g][0] for g in state.gids)
+        return self.problem.counts - have
+
+    def footprints(self, state: State) -> list[np.ndarray]:
+        """The footprints of the objects placed in ``state`` (refined ones moved with their ICP motion)."""
+        out, prefix = [], []
+        for gid in state.gids:
+            name, i = self.gid_of[gid]
+            if i < 0:
+                prefix.append(gid)
+                continue
+            r = self.refined.get((frozenset(prefix), gid))
+            c = self.cand[name]
+            if r is None:
+                out.append(c["hulls"][i])
+            else:
+                dx, dy = r[0, 3] - c["x"][i], r[1, 3] - c["y"][i]
+                dyaw = math.atan2(r[1, 0], r[0, 0]) - math.atan2(c["table"][i][1, 0], c["table"][i][0, 0])
+                cs, sn = math.cos(dyaw), math.sin(dyaw)
+                h = c["hulls"][i] - [c["x"][i], c["y"][i]]
+                out.append(h @ np.array([[cs, -sn], [sn, cs]]).T + [c["x"][i] + dx, c["y"][i] + dy])
+            prefix.append(gid)
+        return out
+
+    # -- costs -----------------------------------------------------------------------------
+
+    def edge_costs(self, counts: dict, residual) -> np.ndarray:
+        """(N,) edge costs of counts (N,) per term: Eq. 3.5 / 4.2, normalised as Sec. 4.5.3 when configured."""
+        cfg = self.cfg
+        jr = counts["j_r"].astype(float)
+        jo = counts["j_o"].astype(float)
+        c = jr / np.maximum(counts["n_r"], 1) + jo / np.maximum(counts["n_o"], 1) if cfg.normalize else jr + jo
+        if cfg.clutter_mode:
+            cl = counts["n_clutter"].astype(float)
+            c = c + self.alpha * (cl / np.maximum(counts["n_visible"], 1) if cfg.normalize else cl)
+        if residual is not None:
+            c = c + self.residual_part(residual)
+        return c
+
+    def residual_part(self, residual) -> np.ndarray:
+        res = np.asarray(residual, float)
+        return res / max(self.n_obs / self.K, 1.0) if self.cfg.normalize else res
+
+    def batch_terms(self, parent_key: frozenset, gid: int) -> tuple[dict, float]:
+        """(counts, grid cost) of candidate gid when its parent was expanded."""
+        name, i = self.gid_of[gid]
+        if i < 0:
+            return {}, self.null_cost.get((parent_key, name), self.cfg.null_cost)
+        b = self.batches[parent_key]
+        k, cost, res = b.counts[name], b.cost[name], b.residual[name]
+        t = {kk: int(v[i]) for kk, v in k.items()}
+        if res is not None:
+            t["residual"] = int(res[i])
+        return t, float(cost[i])
+
+    # -- the search problem ----------------------------------------------------------------
+
+    @property
+    def start(self):
+        return State(())
+
+    def is_goal(self, s: State) -> bool:
+        return len(s) == self.K
+
+    def successors(self, s: State) -> Successors:
+        cfg = self.cfg
+        parent = self.placements(s)
+        residual = len(s) == self.K - 1 and not cfg.clutter_mode
+        placed = tuple(parent)
+        same, prev, box, poly = memo.reusable(self, s, placed, residual)
+        polys = None  # footprints of the placed objects, when a model needs them
+        children, costs = [], []
+        batch = memo.Batch(placed, {}, {}, {}, {}, {})
+        for name, n_left in self.remaining(s).items():
+            if n_left <= 0:
+                continue
+            c = self.cand[name]
+            seen = same is not None and name in same.counts
+            if seen:
+                # this very partial scene was scored before (for another alpha): counts hold
+                k, rr, coll = same.counts[name], same.residual[name], same.colliding[name]
+            elif prev is not None and name in prev.counts:
+                k, rr, coll = memo.update_counts(self, c, prev, name, parent, box, poly)
+            else:
+                # footprints colliding with a placed object are pruned before they are scored
+                polys = self.footprints(s) if polys is None else polys
+                coll = colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance)
+                free = np.flatnonzero(~coll)
+                idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
+                res = self.scorer.score_candidates(
+                    c["cid"], parent, None if len(idx) == c["n"] else idx, clutter=cfg.clutter_mode, residual=residual
+                )
+                self.hypotheses_scored += len(res)
+                k = {kk: memo.scatter(v, idx, c["n"]) for kk, v in res.counts.items()}
+                rr = memo.scatter(res.residual, idx, c["n"]) if residual else None
+            cost = self.edge_costs(k, rr)
+            keep = ~coll
+            keep &= k["n_visible"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
+            keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
+            keep &= cost - (self.residual_part(rr) if residual else 0) <= cfg.max_edge_cost
+            batch.counts[name], batch.cost[name], batch.residual[name], batch.colliding[name] = k, cost, rr, coll
+            for i in np.flatnonzero(keep).tolist():
+                children.append(State(s.gids + (c["base"] + i,)))
+                costs.append(float(cost[i]))
+            # "not found": explains nothing (and, last, leaves the parent's residual set unexplained)
+            if seen:
+                null = same.null[name]
+            else:
+                null = cfg.null_cost
+                if residual:
+                    null += float(self.residual_part(res.residual[:1] + res.counts["res_explained"][:1])[0])
+            batch.null[name] = null
+            children.append(State(s.gids + (self.null_gid[name],)))
+            costs.append(null)
+            self.null_cost[(s.key, name)] = null
+        self.batches[s.key] = batch
+        lazy = [cfg.icp and self.gid_of[ch.gids[-1]][1] >= 0 for ch in children]
+        return Successors(children, costs, lazy=lazy)
+
+    def evaluate(self, parent: State, child: State) -> float:
+        """The lazy edge's true cost: ICP-refine the new object, re-render, re-score; keep the better."""
+        gid = child.gids[-1]
+        _, grid = self.batch_terms(parent.key, gid)
+        name, i = self.gid_of[gid]
+        c = self.cand[name]
+        pl = self.placements(parent)
+        # visible points of the candidate given the parent: memoised render vs the parent depth
+        cd = self.scorer.candidates(c["cid"])
+        D = np.asarray(cd["depth"][i])
+        r0, c0 = cd["origins_np"][i]
+        h, w = D.shape
+        Dp = self.scorer.compose(self.scene, pl)[r0 : r0 + h, c0 : c0 + w]
+        vis = np.isfinite(D) & (D < Dp)
+        if vis.sum() < 10:
+            return grid
+        rays = self.cam.rays()[r0 : r0 + h, c0 : c0 + w]
+        pts = self.problem.to_table(rays[vis] * D[vis][:, None])
+        T0 = c["table"][i]
+        dx, dy, dyaw, rms, m = icp_3dof(pts, self.problem.cloud, T0[:2, 3], self.cfg.grid_step / 2, iterations=self.cfg.icp_iterations)
+        if m == 0 or (abs(dx) < 1e-4 and abs(dy) < 1e-4 and abs(dyaw) < 1e-4):
+            return grid
+        T1 = apply_3dof(T0, dx, dy, dyaw)
+        residual = len(child) == self.K and not self.cfg.clutter_mode
+        req = ScoreRequest(self.scene, name, (self.problem.T_ct @ T1)[None], parent=pl, clutter=self.cfg.clutter_mode, residual=residual)
+        res = self.scorer.score(req)
+        self.hypotheses_scored += 1
+        k = res.counts
+        if k["n_occluding"][0] > max(3, self.cfg.occlusion_tolerance * k["n_visible"][0]):
+            return grid
+        cost = float(self.edge_costs(k, res.residual if residual else None)[0])
+        if cost < grid:
+            self.refined[(parent.key, gid)] = T1
+            self.terms[(parent.key, gid)] = {kk: int(v[0]) for kk, v in k.items()} | (
+                {"residual": int(res.residual[0])} if residual else {}
+            )
+            return cost
+        return grid

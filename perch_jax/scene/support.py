@@ -1,0 +1,277 @@
+"""The support plane (thesis Sec. 3.6.2): find the table in a depth frame and align to it.
+
+:func:`estimate_table` fits the support plane to a depth frame by RANSAC and least-squares
+refinement, and returns the gravity-aligned table frame (camera-from-table, +z up). To hold on real
+frames it samples only valid pixels (holes are missing data), scores plane hypotheses with a
+depth-dependent inlier band (depth noise grows with z^2), accepts only planes whose normal lies
+within ``max_tilt`` of the expected "up" (so walls and cupboard sides beside the table are not
+tables), and keeps the connected table surface (so a floor or shelf at another height is not
+merged in).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from scipy import ndimage
+from scipy.spatial import ConvexHull
+
+from perch_jax.errors import InputError
+from perch_jax.scene.observation import Observation
+
+
+def depth_sigma(z):
+    """Axial noise (m) of a structured-light sensor at depth z (Nguyen et al. 2012, Kinect)."""
+    z = np.asarray(z, float)
+    return 0.0012 + 0.0019 * (z - 0.4) ** 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Table:
+    """The support plane in the camera frame.
+
+    Attributes:
+      normal: (3,) unit normal, pointing up (to the camera's side).
+      offset: d with normal . p + d = 0 on the plane (so normal . p + d is the height of p).
+      camera_from_table: (4, 4) table frame: origin on the plane below the inliers' centroid, +z up,
+        +x along the camera's x axis projected on the plane.
+      inliers: (H, W) bool pixels of the table surface.
+      footprint: (k, 2) table-frame x-y polygon (convex hull) of the table surface.
+      rms: RMS distance of the inliers to the plane (m).
+    """
+
+    normal: np.ndarray
+    offset: float
+    camera_from_table: np.ndarray
+    inliers: np.ndarray
+    footprint: np.ndarray
+    rms: float
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """Signed height above the plane of (..., 3) camera-frame points."""
+        return points @ self.normal + self.offset
+
+    def to_table(self, points: np.ndarray) -> np.ndarray:
+        """(..., 3) camera-frame points -> table frame."""
+        T = np.linalg.inv(self.camera_from_table)
+        return points @ T[:3, :3].T + T[:3, 3]
+
+
+def _fit(pts: np.ndarray):
+    c = pts.mean(0)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    n = vt[2]
+    return n, -float(n @ c)
+
+
+def _ransac(pts, band, up, cos_tilt, iterations, rng):
+    """Best up-facing plane (n, d, inlier count) of points by RANSAC, or None."""
+    best, best_score = None, -1
+    tri = rng.integers(0, len(pts), (iterations, 3))
+    for a, b, c in tri:
+        n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
+        nn = np.linalg.norm(n)
+        if nn < 1e-9:
+            continue
+        n /= nn
+        if n @ up < 0:
+            n = -n
+        if n @ up < cos_tilt:
+            continue
+        d = -float(n @ pts[a])
+        score = int((np.abs(pts @ n + d) < band).sum())
+        if score > best_score:
+            best, best_score = (n, d), score
+    return None if best is None else (*best, best_score)
+
+
+def _refine(allp, vflat, n, d, up, shape):
+    """Least-squares refinement on the plane's inliers and its largest connected surface."""
+    for _ in range(3):
+        dist = np.abs(allp @ n + d)
+        inl = vflat & (dist < np.maximum(3 * depth_sigma(allp[:, 2]), 0.003))
+        if inl.sum() < 3:
+            return None
+        n2, d2 = _fit(allp[inl])
+        if n2 @ up < 0:
+            n2, d2 = -n2, -d2
+        n, d = n2, d2
+    inl = inl.reshape(shape)
+    lab, k = ndimage.label(ndimage.binary_closing(inl, iterations=2))
+    if k > 1:
+        sizes = ndimage.sum(inl, lab, range(1, k + 1))
+        inl = inl & (lab == 1 + int(np.argmax(sizes)))
+        n, d = _fit(allp[inl.reshape(-1)])
+        if n @ up < 0:
+            n, d = -n, -d
+    return n, d, inl
+
+
+def estimate_table(
+    obs: Observation,
+    up_hint=(0.0, -1.0, 0.0),
+    max_tilt_deg: float = 65.0,
+    iterations: int = 400,
+    sample: int = 30000,
+    max_planes: int = 3,
+    seed: int = 0,
+) -> Table:
+    """RANSAC support plane of a depth observation (see the module docstring).
+
+    Up to ``max_planes`` up-facing planes are extracted one after the other (each removing its
+    inliers); the table is the lowest of those with points standing on them (1-30 cm above, over
+    the plane's surface) -- not simply the largest plane: a floor can be larger than a table top,
+    and the top of a large box near the camera can hold as many points as a half-hidden table.
+
+    Args:
+      obs: the observation (its mask, if any, limits where the table is looked for).
+      up_hint: approximate "up" in the camera frame; (0, -1, 0) is image-up for a camera that is
+        not rolled by more than ``max_tilt_deg``.
+      max_tilt_deg: planes whose normal is further than this from ``up_hint`` are not tables.
+    """
+    cam = obs.camera
+    valid = obs.valid
+    if valid.sum() < 100:
+        raise InputError("depth", "too few valid pixels to find a support plane")
+    P = cam.backproject(obs.depth)
+    allp = P.reshape(-1, 3)
+    vflat = valid.reshape(-1)
+    idx = np.flatnonzero(vflat)
+    rng = np.random.default_rng(seed)
+    pick = idx if len(idx) <= sample else rng.choice(idx, sample, replace=False)
+    pts = allp[pick]
+    band = np.maximum(3 * depth_sigma(pts[:, 2]), 0.004)
+    up = np.asarray(up_hint, float)
+    up /= np.linalg.norm(up)
+    cos_tilt = math.cos(math.radians(max_tilt_deg))
+    candidates = []
+    remaining = np.ones(len(pts), bool)
+    walls = None
+    for _ in range(max_planes):
+        if remaining.sum() < 50:
+            break
+        found = _ransac(pts[remaining], band[remaining], up, cos_tilt, iterations, rng)
+        if found is None or found[2] < max(50, 0.03 * len(pts)):
+            break
+        n, d, _ = found
+        ref = _refine(allp, vflat, n, d, up, valid.shape)
+        if ref is None:
+            break
+        n, d, inl = ref
+        remaining &= np.abs(pts @ n + d) >= band
+        if n @ np.zeros(3) + d <= 0:  # the camera must be above a table
+            continue
+        if walls is None:  # walls beside the table stand on the floor: they are no support
+            walls = wall_mask(P, valid & ~inl, n, 0.4, wall_band=0.0).reshape(-1)
+        # support: points standing on it, over its surface (x-y within its inliers' bounding box)
+        h = allp @ n + d
+        stand = vflat & ~walls & (h > 0.01) & (h < 0.3)
+        x_ax = np.array([1.0, 0, 0]) - n[0] * n
+        x_ax /= max(np.linalg.norm(x_ax), 1e-9)
+        y_ax = np.cross(n, x_ax)
+        q = allp[inl.reshape(-1)]
+        u, v = q @ x_ax, q @ y_ax
+        su, sv = allp @ x_ax, allp @ y_ax
+        stand &= (su >= u.min()) & (su <= u.max()) & (sv >= v.min()) & (sv <= v.max())
+        candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl))
+    if not candidates:
+        raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
+    # The table is the lowest surface things stand on: among the planes with at least a quarter of
+    # the best support, the one furthest below the camera (a box top can rival a half-hidden
+    # table; a floor has nothing standing on it in view).
+    top = max(c[0] for c in candidates)
+    supported = [c for c in candidates if c[0] >= 0.25 * top]
+    _, _, n, d, inl = max(supported, key=lambda c: c[3])
+    q = allp[inl.reshape(-1)]
+    rms = float(np.sqrt(np.mean((q @ n + d) ** 2)))
+    # Table frame: z = n; x = camera x projected on the plane; origin below the inliers' centroid.
+    x = np.array([1.0, 0, 0]) - n[0] * n
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([0, 1.0, 0]) - n[1] * n
+    x /= np.linalg.norm(x)
+    y = np.cross(n, x)
+    c = q.mean(0)
+    origin = c - (c @ n + d) * n
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, n], 1)
+    T[:3, 3] = origin
+    table = Table(n, d, T, inl, np.zeros((0, 2)), rms)
+    xy = table.to_table(q)[:, :2]
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+    except Exception:
+        hull = np.array([xy.min(0), [xy[:, 0].max(), xy[:, 1].min()], xy.max(0), [xy[:, 0].min(), xy[:, 1].max()]])
+    return dataclasses.replace(table, footprint=hull)
+
+
+def wall_mask(
+    P: np.ndarray, keep: np.ndarray, up: np.ndarray, min_extent: float, rounds: int = 5, seed: int = 0, wall_band: float = 0.025
+) -> np.ndarray:
+    """(H, W) bool points on large vertical planes (walls, cupboard sides) among ``keep``.
+
+    Vertical (normal within 15 degrees of horizontal), its largest connected patch wider than
+    ``min_extent`` and taller than 30 cm, or 1.5 times as wide (the image may show only its foot):
+    larger than any object on a table, so an object's side is not taken for a wall.
+    """
+    out = np.zeros(keep.shape, bool)
+    seen = np.zeros(keep.size, bool)  # vertical planes examined (walls or objects' sides)
+    idx = np.flatnonzero(keep.reshape(-1))
+    if len(idx) < 500:
+        return out
+    allp = P.reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    for _ in range(rounds):
+        idx = idx[~seen[idx]]
+        if len(idx) < 500:
+            break
+        pick = idx if len(idx) <= 20000 else rng.choice(idx, 20000, replace=False)
+        pts = allp[pick]
+        band = np.maximum(3 * depth_sigma(pts[:, 2]), 0.006)
+        best, best_score = None, 0
+        for a, b, c in rng.integers(0, len(pts), (300, 3)):
+            n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
+            nn = np.linalg.norm(n)
+            if nn < 1e-9:
+                continue
+            n /= nn
+            if abs(n @ up) > 0.26:  # not vertical (within 15 degrees)
+                continue
+            d = -float(n @ pts[a])
+            score = int((np.abs(pts @ n + d) < band).sum())
+            if score > best_score:
+                best, best_score = (n, d), score
+        if best is None or best_score < 0.05 * len(pts):
+            break
+        n, d = best
+        inl = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(3 * depth_sigma(allp[:, 2]), 0.006))
+        horiz = np.cross(up, n)
+        horiz /= max(np.linalg.norm(horiz), 1e-9)
+        seen |= inl
+        # Measured on the largest connected patch of inliers: a plane that slices through several
+        # objects has many small patches, a wall one large one. Extents between the 2nd and 98th
+        # percentiles, so that stray points do not make a patch look wide.
+        lab, n_lab = ndimage.label(
+            ndimage.binary_closing(inl.reshape(keep.shape), np.ones((3, 3))) & inl.reshape(keep.shape), np.ones((3, 3))
+        )
+        if n_lab == 0:
+            continue
+        sizes = np.bincount(lab.reshape(-1))[1:]
+        big = (lab == 1 + int(np.argmax(sizes))).reshape(-1)
+        if big.sum() < 10:
+            continue
+        width = float(np.subtract(*np.percentile(allp[big] @ horiz, [98, 2])))
+        height = float(np.subtract(*np.percentile(allp[big] @ up, [98, 2])))
+        # a wall: wide and tall, or very wide (the image may show only its foot); else an object's
+        # side: set aside, look on
+        if (width >= min_extent and height >= 0.3) or (width >= 1.5 * min_extent and height >= 0.03):
+            # a wall's far points scatter with the depth noise: take what is close to its plane and
+            # connected to the patch
+            near = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(wall_band, 4 * depth_sigma(allp[:, 2])))
+            nl, _ = ndimage.label(near.reshape(keep.shape), np.ones((3, 3)))
+            ids = np.unique(nl.reshape(-1)[big & near])
+            near &= np.isin(nl.reshape(-1), ids[ids > 0])
+            out |= near.reshape(keep.shape)
+            seen |= near
+    return out

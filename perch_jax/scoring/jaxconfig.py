@@ -1,0 +1,33 @@
+"""Process-wide JAX settings perch-jax relies on (applied once, on first use of the scorer)."""
+
+from __future__ import annotations
+
+import os
+
+_done = False
+
+
+def configure() -> None:
+    """Enable the persistent compilation cache (``$PERCH_JAX_CACHE/xla``) unless disabled.
+
+    Compiled XLA programs are then reused across processes: a second run of a CLI command or of
+    the tests does not compile again. Set ``PERCH_JAX_XLA_CACHE=0`` to leave JAX's settings alone.
+    """
+    global _done
+    if _done:
+        return
+    _done = True
+    if os.environ.get("PERCH_JAX_XLA_CACHE", "1") == "0":
+        return
+    import jax
+
+    from perch_jax.geometry.models import cache_dir
+
+    path = cache_dir() / "xla"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.05)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    except (OSError, AttributeError):
+        pass

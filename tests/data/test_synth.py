@@ -1,0 +1,101 @@
+"""The synthetic generator: placements that touch without colliding, and a readable BOP dataset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from perch_jax.data import bop as B
+from perch_jax.data.synth import SynthConfig, generate, place
+from perch_jax.errors import InputError, NotFoundError
+from perch_jax.scene.support import estimate_table
+from tests.conftest import plane_error
+
+# -- depth files -------------------------------------------------------------------------------
+
+
+# -- placement and the generator ----------------------------------------------------------------
+
+
+def test_placement_touches_without_collisions(demo_models):
+    from perch_jax.data.synth import _footprint, _item, _sat_overlap
+
+    rng = np.random.default_rng(0)
+    items = [_item(n, i, m.mesh, m.resting.transforms, m.resting.probabilities) for i, (n, m) in enumerate(demo_models.items())]
+    poses = place(items, rng)
+    assert poses is not None
+    polys = [_footprint(it, T) for it, T in zip(items, poses)]
+    for i in range(len(polys)):
+        for j in range(i + 1, len(polys)):
+            assert not _sat_overlap(polys[i], polys[j])
+        # every object rests on the table
+        v = items[i].mesh.vertices @ poses[i][:3, :3].T + poses[i][:3, 3]
+        assert abs(v[:, 2].min()) < 1e-6
+
+    # and each one but the first touches a neighbour (within the 8 mm gap plus the 4 mm slide step)
+    def poly_distance(a, b):
+        def point_seg(p, q0, q1):
+            d = q1 - q0
+            t = np.clip(((p[:, None, :] - q0) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0, 1)
+            return np.linalg.norm(p[:, None, :] - (q0 + t[..., None] * d), axis=-1).min()
+
+        return min(point_seg(a, b, np.roll(b, -1, 0)), point_seg(b, a, np.roll(a, -1, 0)))
+
+    for i in range(1, len(polys)):
+        gaps = [poly_distance(polys[i], polys[j]) for j in range(len(polys)) if j != i]
+        assert min(gaps) < 0.0125, (i, min(gaps))
+
+
+@pytest.fixture(scope="module")
+def synth_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth")
+    generate(out, SynthConfig(scenes=3, objects=(3, 4), clutter=(1, 2), models="demo", seed=1))
+    return out
+
+
+def test_synth_writes_a_readable_bop_dataset(synth_dir):
+    ds = B.BopDataset(synth_dir)
+    assert ds.scene_ids() == [1, 2, 3]
+    man = json.loads((synth_dir / "synth.json").read_text())
+    vf = np.concatenate([s["visib_fract"] for s in man["scenes"]])
+    assert np.all((vf >= 0) & (vf <= 1)) and vf.min() < 0.9  # touching objects occlude each other
+    for s in ds.scene_ids():
+        cam, scale = ds.camera(s, 0)
+        assert (cam.width, cam.height) == (640, 480) and scale == 0.1
+        d = ds.depth(s, 0)
+        assert d.shape == (480, 640) and 0.3 < np.median(d[d > 0]) < 3
+        gts = ds.ground_truth(s, 0)
+        T_ct = ds.table(s, 0)
+        assert 3 <= len(gts) <= 4 and T_ct is not None
+        for g in gts:
+            m = ds.load_model(g.obj_id)
+            v = m.mesh.vertices @ (np.linalg.inv(T_ct) @ g.pose)[:3, :3].T + (np.linalg.inv(T_ct) @ g.pose)[:3, 3]
+            assert abs(v[:, 2].min()) < 1e-4  # resting on the table
+            assert g.visib_fract is not None
+    # the table is recoverable from the noisy frame
+    obs = ds.observation(1, 0)
+    ang, dist, _ = plane_error(estimate_table(obs), ds.table(1, 0))
+    assert ang < 1 and dist < 0.003
+
+
+def test_bop_reader_errors(synth_dir, tmp_path):
+    ds = B.BopDataset(synth_dir)
+    with pytest.raises(NotFoundError):
+        ds.scene_dir(99)
+    with pytest.raises(NotFoundError):
+        ds.camera(1, 5)
+    with pytest.raises(NotFoundError):
+        ds.model_info(999)
+    with pytest.raises(InputError, match="no such dataset"):
+        B.BopDataset(tmp_path / "nope")
+    broken = tmp_path / "broken"
+    (broken / "test" / "000001").mkdir(parents=True)
+    (broken / "test" / "000001" / "scene_camera.json").write_text('{"0": {"cam_K": [1,0,0,0,1,0,0,0,1], "depth_scale": -3}}')
+    with pytest.raises(InputError) as e:
+        B.BopDataset(broken).camera(1, 0)
+    assert "depth" in e.value.field
+    (broken / "test" / "000001" / "scene_gt.json").write_text("{not json")
+    with pytest.raises(InputError, match="not valid JSON"):
+        B.BopDataset(broken).ground_truth(1, 0)

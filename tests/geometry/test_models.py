@@ -1,0 +1,187 @@
+"""Object models: loading, units, validation errors, render mesh error, symmetry, resting poses, cache."""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from perch_jax.errors import InputError
+from perch_jax.geometry.models import load_model
+from perch_jax.geometry.shapes import can
+from perch_jax.geometry.symmetry import Symmetry
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("PERCH_JAX_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+def write(mesh, path):
+    mesh.export(path)
+    return path
+
+
+@pytest.mark.parametrize("ext", ["obj", "ply", "stl", "glb", "off"])
+def test_formats_load_in_metres(tmp_path, cache, ext):
+    m = load_model(write(can(), tmp_path / f"can.{ext}"), units="m", render_faces=None)
+    assert np.allclose(m.extents, [0.066, 0.066, 0.1], atol=1e-3)
+    assert m.render.error["max"] == 0.0  # not decimated
+
+
+def test_millimetres_explicit_and_inferred(tmp_path, cache, caplog):
+    mm = can()
+    mm.apply_scale(1000)
+    path = write(mm, tmp_path / "can_mm.ply")
+    explicit = load_model(path, units="mm", render_faces=None)
+    assert np.allclose(explicit.extents, [0.066, 0.066, 0.1], atol=1e-3)
+    with caplog.at_level(logging.WARNING, logger="perch_jax.geometry.models"):
+        inferred = load_model(path, units="auto", render_faces=None)
+    assert inferred.units == "mm" and np.allclose(inferred.extents, explicit.extents)
+    assert "inferred" in caplog.text
+    with caplog.at_level(logging.WARNING, logger="perch_jax.geometry.models"):
+        assert load_model(write(can(), tmp_path / "can_m.ply"), units="auto", render_faces=None).units == "m"
+
+
+@pytest.mark.parametrize(
+    "make, field, message",
+    [
+        (
+            lambda p: p.write_text(
+                "ply\nformat ascii 1.0\nelement vertex 0\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n"
+            ),
+            "model",
+            "empty",
+        ),
+        (lambda p: write(trimesh.Trimesh([[0, 0, 0], [np.nan, 0, 0], [0, 1, 0]], [[0, 1, 2]], process=False), p), "model", "NaN"),
+        (lambda p: write(trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [[0, 1, 2]], process=False), p), "model", "degenerate"),
+        (lambda p: write(trimesh.creation.box(extents=(5, 5, 5)), p), "model", "more than"),
+        (lambda p: write(trimesh.creation.box(extents=(0.001, 0.001, 0.001)), p), "model", "less than"),
+        (lambda p: write(trimesh.creation.box(extents=(3, 3, 3)), p), "model.units", "cannot infer"),
+    ],
+    ids=["empty", "nan", "degenerate", "oversized", "tiny", "ambiguous-units"],
+)
+def test_bad_meshes_are_refused_with_the_field(tmp_path, cache, make, field, message):
+    path = tmp_path / "bad.ply"
+    make(path)
+    units = "auto" if "units" in field else "m"
+    with pytest.raises(InputError) as e:
+        load_model(path, units=units)
+    assert e.value.field == field and message in str(e.value)
+
+
+def test_missing_unsupported_and_corrupt_files(tmp_path, cache):
+    with pytest.raises(InputError, match="no such file") as e:
+        load_model(tmp_path / "nope.ply", units="m")
+    assert e.value.field == "model.path"
+    (tmp_path / "x.fbx").write_text("x")
+    with pytest.raises(InputError, match="unsupported mesh format"):
+        load_model(tmp_path / "x.fbx", units="m")
+    (tmp_path / "broken.ply").write_bytes(
+        b"ply\nformat binary_little_endian 1.0\nelement vertex 99\nproperty float x\nend_header\n\x00\x01"
+    )
+    with pytest.raises(InputError) as e:
+        load_model(tmp_path / "broken.ply", units="m")
+    assert e.value.field in ("model.path", "model")
+
+
+def test_too_many_faces_is_refused(cache, monkeypatch):
+    import perch_jax.geometry.models as M
+
+    monkeypatch.setattr(M, "MAX_FACES", 100)
+    with pytest.raises(InputError, match="more than the limit"):
+        load_model(vertices=trimesh.creation.icosphere(3, 0.05).vertices, faces=trimesh.creation.icosphere(3, 0.05).faces, units="m")
+
+
+def test_decimation_reports_a_measured_error(ycbv_dir, cache):
+    m = load_model(ycbv_dir / "006_mustard_bottle.ply", units="m", render_faces=500)
+    err = m.render.error
+    assert err["faces_in"] > 10000 and 450 <= err["faces_out"] <= 520
+    # measured both ways against the original surface; small for a 500-face bottle
+    assert 0 < err["mean"] < err["p95"] <= err["max"] < 10.0
+    # an independent check of the reported mean: distances from original vertices to the render mesh
+    _, d, _ = trimesh.proximity.closest_point(trimesh.Trimesh(m.render.vertices, m.render.faces), m.mesh.vertices[::20])
+    assert abs(d.mean() * 1000 - err["mean"]) < 0.5
+
+
+def test_symmetry_parsing_and_yaw_periods():
+    assert Symmetry.parse("none").kind == "none"
+    s = Symmetry.parse("discrete:4:0,0,1")
+    assert s.order == 4 and s.yaw_period(np.eye(3)) == pytest.approx(math.pi / 2)
+    c = Symmetry.parse("continuous")
+    assert c.yaw_period(np.eye(3)) == 0.0
+    lying = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0.0]])  # model z axis now horizontal
+    assert c.yaw_period(lying) == pytest.approx(2 * math.pi)
+    R = s.rotations()
+    assert len(R) == 4 and np.allclose(R[1] @ R[1] @ R[1] @ R[1], np.eye(3))
+    for bad, field in [
+        ("discrete", "symmetry"),
+        ("discrete:1", "symmetry.order"),
+        ("spiral", "symmetry.kind"),
+        ("continuous:0,0,0", "symmetry.axis"),
+    ]:
+        with pytest.raises(InputError) as e:
+            Symmetry.parse(bad)
+        assert e.value.field == field
+
+
+def test_resting_poses_merge_the_facets_of_a_lying_can(demo_paths, cache):
+    m = load_model(demo_paths["can"], units="m")
+    # 48 side facets + 2 caps of the convex hull -> lying and standing
+    assert len(m.resting) == 2
+    ups = [T[:3, :3].T @ [0, 0, 1] for T in m.resting.transforms]
+    assert sorted(abs(u[2]) > 0.99 for u in ups) == [False, True]
+    assert m.resting.probabilities.sum() == pytest.approx(1.0)
+    for T in m.resting.transforms:  # lowest point on the table, origin above (0, 0)
+        v = m.mesh.vertices @ T[:3, :3].T + T[:3, 3]
+        assert v[:, 2].min() == pytest.approx(0.0, abs=1e-9) and np.allclose(T[:2, 3], 0)
+
+
+def test_box_has_three_resting_poses_and_the_floor_drops_rare_ones(demo_paths, cache):
+    assert len(load_model(demo_paths["box"], units="m").resting) == 3
+    assert len(load_model(demo_paths["box"], units="m", resting_floor=0.3).resting) < 3
+
+
+def test_explicit_resting_poses(demo_paths, cache):
+    up = np.eye(3)
+    side = np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0.0]])
+    m = load_model(demo_paths["mug"], units="m", resting_poses=[up, side], resting_probabilities=[3, 1])
+    assert m.resting.source == "given" and np.allclose(m.resting.probabilities, [0.75, 0.25])
+    with pytest.raises(InputError) as e:
+        load_model(demo_paths["mug"], units="m", resting_poses=[np.ones((3, 3))])
+    assert e.value.field == "resting_poses[0]"
+
+
+def test_preprocessing_is_cached_by_content(tmp_path, cache, demo_paths):
+    t = time.perf_counter()
+    a = load_model(demo_paths["bottle"], units="m")
+    first = time.perf_counter() - t
+    t = time.perf_counter()
+    b = load_model(demo_paths["bottle"], units="m")
+    second = time.perf_counter() - t
+    assert a.content_hash == b.content_hash and second < first
+    assert np.array_equal(a.render.meshlets.tris, b.render.meshlets.tris)
+    assert np.array_equal(a.volume.sdf, b.volume.sdf)
+    assert len(list((cache / "models").glob("*.npz"))) == 1
+    c = load_model(demo_paths["bottle"], units="m", render_faces=300)
+    assert c.content_hash != a.content_hash
+    # a corrupt cache entry is ignored and rewritten
+    for f in (cache / "models").glob("*.npz"):
+        f.write_bytes(b"not a zip")
+    assert np.array_equal(load_model(demo_paths["bottle"], units="m").volume.sdf, a.volume.sdf)
+
+
+def test_volume_grid_matches_trimesh_containment(demo_paths, cache):
+    """V(O): sdf <= 0 inside; compared with trimesh's ray-parity containment for a closed mesh."""
+    m = load_model(demo_paths["bottle"], units="m")
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(m.mesh.bounds[0] - 0.01, m.mesh.bounds[1] + 0.01, (4000, 3))
+    sdf = m.volume.lookup(pts)
+    inside = m.mesh.contains(pts)
+    far = np.abs(trimesh.proximity.signed_distance(m.mesh, pts)) > 2 * m.volume.spacing
+    assert np.mean((sdf <= 0)[far] == inside[far]) > 0.995

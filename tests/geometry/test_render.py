@@ -1,0 +1,121 @@
+"""The renderer against an independent reference: Embree ray casts (trimesh + embreex)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import trimesh
+
+from perch_jax.geometry import render as R
+from perch_jax.geometry.camera import Camera
+from tests.conftest import YCBV_K, embree_depth, random_poses, ycbv_paths
+
+
+def agreement(ours: np.ndarray, ref: np.ndarray, tol: float = 1e-3) -> tuple[int, int]:
+    """(pixels where either hits, of those the ones where both hit and agree within tol)."""
+    hit = (ours > 0) | (ref > 0)
+    ok = hit & (ours > 0) & (ref > 0) & (np.abs(ours - ref) <= tol)
+    return int(hit.sum()), int(ok.sum())
+
+
+@pytest.mark.parametrize("downsample", [4, 2])
+def test_ycbv_meshes_agree_with_embree(ycbv_dir, downsample):
+    """All 21 YCB-V meshes at random poses: >= 99.5% of hit pixels within 1 mm of Embree."""
+    cam = Camera(*YCBV_K, 640, 480).downsampled(downsample)
+    rng = np.random.default_rng(downsample)
+    total = good = 0
+    worst = (1.0, "")
+    for path in ycbv_paths():
+        mesh = trimesh.load(path)
+        ml = R.build_meshlets(mesh.vertices, mesh.faces, closed=False)
+        poses = random_poses(3, rng)
+        ours = R.render_full(ml, poses, cam)
+        n_mesh = n_ok = 0
+        for b in range(len(poses)):
+            n, k = agreement(ours[b], embree_depth(mesh, poses[b], cam))
+            n_mesh += n
+            n_ok += k
+        assert n_mesh > 100, f"{path.name}: the object should be in view"
+        worst = min(worst, (n_ok / n_mesh, path.name))
+        total += n_mesh
+        good += n_ok
+    assert good / total >= 0.995, f"{good}/{total} pixels agree; worst mesh {worst}"
+    assert worst[0] >= 0.99, f"worst mesh {worst}"
+
+
+def test_generated_shapes_agree_with_embree(demo_paths):
+    """Runs without ../shared: the demo objects (including 12-triangle boxes) at 320x240."""
+    cam = Camera(*YCBV_K, 640, 480).downsampled(2)
+    rng = np.random.default_rng(0)
+    for name, path in demo_paths.items():
+        mesh = trimesh.load(path)
+        ml = R.build_meshlets(mesh.vertices, mesh.faces, closed=False)
+        poses = random_poses(3, rng, z=(0.35, 0.9))
+        ours = R.render_full(ml, poses, cam)
+        for b in range(3):
+            n, k = agreement(ours[b], embree_depth(mesh, poses[b], cam))
+            assert n > 50 and k / n >= 0.995, f"{name} pose {b}: {k}/{n} pixels agree"
+
+
+def test_back_face_culling_is_exact_on_a_closed_mesh(demo_paths, camera):
+    mesh = trimesh.load(demo_paths["bottle"])
+    assert mesh.is_watertight
+    ml = R.build_meshlets(mesh.vertices, mesh.faces, closed=False)
+    poses = random_poses(6, np.random.default_rng(3))
+    cam = camera.downsampled(4)
+    a = R.render_full(ml, poses, cam)
+    b = R.render_full(dataclasses.replace(ml, closed=True), poses, cam)
+    assert np.array_equal(a > 0, b > 0)
+    assert np.abs(a - b).max() < 1e-6
+
+
+def test_composition_by_min_equals_rendering_the_union(demo_paths, camera):
+    """Sec. 4.5.1: a multi-object scene is the elementwise min of single-object renders."""
+    cam = camera.downsampled(4)
+    meshes = [trimesh.load(demo_paths[n]) for n in ("box", "can", "mug")]
+    poses = [random_poses(1, np.random.default_rng(s), z=(0.6, 0.8), xy=0.05)[0] for s in range(3)]
+    singles = [R.render_full(R.build_meshlets(m.vertices, m.faces, False), P[None], cam)[0] for m, P in zip(meshes, poses)]
+    composed = np.min([np.where(d > 0, d, np.inf) for d in singles], axis=0)
+    union = trimesh.util.concatenate([m.copy().apply_transform(P) for m, P in zip(meshes, poses)])
+    ref = embree_depth(union, np.eye(4), cam)
+    composed = np.where(np.isfinite(composed), composed, 0)
+    n, k = agreement(composed, ref)
+    assert k / n >= 0.995
+
+
+def test_nothing_in_view_and_behind_the_camera(demo_paths, camera):
+    mesh = trimesh.load(demo_paths["can"])
+    ml = R.build_meshlets(mesh.vertices, mesh.faces, closed=True)
+    P = np.tile(np.eye(4), (2, 1, 1))
+    P[0, :3, 3] = [0, 0, -1.0]  # behind the camera
+    P[1, :3, 3] = [5.0, 0, 1.0]  # far off to the side
+    out = R.render_full(ml, P, camera.downsampled(4))
+    assert out.shape == (2, 120, 160) and not out.any()
+
+
+def test_batch_sizes_share_compiled_programs(demo_paths, camera):
+    """A stream of different batch sizes reuses bucketed programs instead of compiling each."""
+    mesh = trimesh.load(demo_paths["can"])
+    ml = R.build_meshlets(mesh.vertices, mesh.faces, closed=True)
+    cam = camera.downsampled(4)
+    rng = np.random.default_rng(0)
+    R.render_full(ml, random_poses(40, rng, z=(0.7, 0.9), xy=0.05), cam)
+    pre = R.prepass._cache_size()
+    ras = R.raster_items._cache_size()
+    for n in (33, 41, 50, 64, 35, 60):
+        R.render_full(ml, random_poses(n, rng, z=(0.7, 0.9), xy=0.05), cam)
+    assert R.prepass._cache_size() == pre  # all these sizes pad to the 64 bucket
+    assert R.raster_items._cache_size() <= ras + 2 * len(R.KERNELS)
+
+
+def test_batches_larger_than_a_chunk_are_split(demo_paths, camera):
+    mesh = trimesh.load(demo_paths["small_box"])
+    ml = R.build_meshlets(mesh.vertices, mesh.faces, closed=True)
+    cam = camera.downsampled(8)
+    rng = np.random.default_rng(1)
+    P = random_poses(R.MAX_BATCH + 5, rng, z=(0.8, 1.0), xy=0.05)
+    whole = R.render_full(ml, P, cam)
+    parts = np.concatenate([R.render_full(ml, P[:7], cam), R.render_full(ml, P[7:], cam)])
+    assert np.array_equal(whole, parts)

@@ -1,0 +1,101 @@
+"""Support-plane estimation and preprocessing on rendered tabletop frames."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from perch_jax.data.synth import render_scene
+from perch_jax.errors import InputError
+from perch_jax.geometry.camera import Camera
+from perch_jax.geometry.render import build_meshlets
+from perch_jax.scene.noise import apply_noise
+from perch_jax.scene.observation import make_observation
+from perch_jax.scene.preprocess import preprocess
+from perch_jax.scene.support import estimate_table
+from perch_jax.scene.table import look_at_table
+from tests.conftest import YCBV_K, plane_error
+
+# -- depth files -------------------------------------------------------------------------------
+
+
+# -- support plane ------------------------------------------------------------------------------
+
+
+def tabletop_frame(rng, *, roll=0.0, wall=True, holes=True, elevation=50.0, distance=0.85, noise="kinect"):
+    """A rendered table with objects on it, the floor below and a wall beside: (obs, T_ct, object mask)."""
+    cam = Camera(*YCBV_K, 640, 480)
+    T_ct = look_at_table(distance, elevation, rng.uniform(0, 360), (0.0, 0.0, 0.0))
+    r = math.radians(roll)
+    Rr = np.eye(4)
+    Rr[:2, :2] = [[math.cos(r), -math.sin(r)], [math.sin(r), math.cos(r)]]
+    T_ct = Rr @ T_ct
+    parts = []
+    table = trimesh.creation.box(extents=(1.2, 0.8, 0.04))
+    parts.append((table, np.eye(4) @ trimesh.transformations.translation_matrix([0, 0, -0.02])))
+    parts.append((trimesh.creation.box(extents=(6, 6, 0.02)), trimesh.transformations.translation_matrix([0, 0, -0.75])))
+    if wall:
+        cam_xy = np.linalg.inv(T_ct)[:2, 3]
+        away = -cam_xy / np.linalg.norm(cam_xy)
+        W = trimesh.transformations.rotation_matrix(math.atan2(away[1], away[0]), [0, 0, 1])
+        W[:3, 3] = [*(away * 0.5), 0.3]
+        parts.append((trimesh.creation.box(extents=(0.05, 2.0, 1.8)), W))
+    objs = [trimesh.creation.cylinder(0.035, 0.12), trimesh.creation.box((0.08, 0.14, 0.06)), trimesh.creation.icosphere(2, 0.04)]
+    for k, (m, (x, y)) in enumerate(zip(objs, [(-0.08, 0.02), (0.05, -0.04), (0.1, 0.08)])):
+        z = -m.bounds[0, 2]
+        parts.insert(k, (m, trimesh.transformations.translation_matrix([x, y, z])))
+    depth, label, _ = render_scene(cam, T_ct, [(build_meshlets(m.vertices, m.faces, False), T) for m, T in parts])
+    depth = apply_noise(depth, noise, rng)
+    if holes:  # missing borders and a few blobs of missing depth
+        depth[:, :25] = 0
+        depth[-15:] = 0
+        for _ in range(6):
+            y, x = rng.integers(0, 480), rng.integers(0, 640)
+            depth[max(0, y - 12) : y + 12, max(0, x - 12) : x + 12] = 0
+    return make_observation(depth, cam), T_ct, (label >= 0) & (label < len(objs))
+
+
+@pytest.mark.parametrize("roll, wall, elevation", [(0, True, 50), (15, True, 35), (-20, False, 65), (8, True, 45)])
+def test_plane_is_recovered_within_1_degree_and_3_mm(roll, wall, elevation):
+    rng = np.random.default_rng(int(elevation + roll))
+    obs, T_ct, _ = tabletop_frame(rng, roll=roll, wall=wall, elevation=elevation)
+    t = estimate_table(obs)
+    ang, dist, _ = plane_error(t, T_ct)
+    assert ang < 1.0 and dist < 0.003, (ang, dist)
+    # the table frame is a right-handed rigid transform with +z up (towards the camera)
+    R = t.camera_from_table[:3, :3]
+    assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0
+    assert t.height(np.zeros(3)) > 0
+
+
+def test_preprocessing_keeps_the_objects_and_drops_table_wall_floor():
+    rng = np.random.default_rng(3)
+    obs, T_ct, objects = tabletop_frame(rng, roll=5, wall=True)
+    pre = preprocess(obs)
+    kept = pre.objects
+    valid_obj = objects & obs.valid
+    # nearly all visible object pixels survive, almost nothing else does
+    assert (kept & valid_obj).sum() / valid_obj.sum() > 0.85
+    assert (kept & ~objects).sum() < 0.02 * kept.sum()
+    x0, x1, y0, y1 = pre.region
+    # the search region (table frame of the estimate) holds the objects' true positions
+    inv = np.linalg.inv(pre.table.camera_from_table) @ T_ct
+    for x, y in [(-0.08, 0.02), (0.05, -0.04), (0.1, 0.08)]:
+        p = inv @ [x, y, 0, 1]
+        assert x0 <= p[0] <= x1 and y0 <= p[1] <= y1
+
+
+def test_preprocessing_errors(camera):
+    obs, _, _ = tabletop_frame(np.random.default_rng(0), wall=False, holes=False)
+    with pytest.raises(InputError) as e:
+        preprocess(obs, bounds=(1, 0, 0, 1))
+    assert e.value.field == "bounds"
+    with pytest.raises(InputError) as e:
+        preprocess(obs, mask=np.ones((10, 10), bool))
+    assert e.value.field == "mask"
+    flat = make_observation(np.full((480, 640), 0.9), camera)  # a wall facing the camera: no table
+    with pytest.raises(InputError, match="no support plane"):
+        estimate_table(flat)

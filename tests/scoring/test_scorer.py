@@ -1,0 +1,165 @@
+"""The scorer engine: chunking, buckets, mixed batches, memoised composition, and the baseline."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from perch_jax.geometry import render as R
+from perch_jax.scene.observation import make_observation
+from perch_jax.scene.table import camera_poses, look_at_table
+from perch_jax.scoring.scorer import Placement, Scorer, ScoreRequest
+
+
+@pytest.fixture(scope="module")
+def setup(demo_models, camera):
+    T_ct = look_at_table(0.8, 50.0)
+    depth = np.full((camera.height, camera.width), np.inf)
+    truth = {}
+    for n, (x, y) in {"bottle": (-0.08, 0.02), "bowl": (0.09, 0.0)}.items():
+        m = demo_models[n]
+        truth[n] = camera_poses(T_ct, m.resting.transforms, 0, x, y, 0.5)[0]
+        d = R.render_full(m.render.meshlets, truth[n][None], camera)[0]
+        depth = np.minimum(depth, np.where(d > 0, d, np.inf))
+    depth[~np.isfinite(depth)] = 0
+    s = Scorer()
+    for m in demo_models.values():
+        s.add_model(m)
+    return s, s.add_scene(make_observation(depth, camera)), T_ct, truth
+
+
+def grid(model, T_ct, n, seed=0):
+    rng = np.random.default_rng(seed)
+    return camera_poses(
+        T_ct,
+        model.resting.transforms,
+        rng.integers(0, len(model.resting), n),
+        rng.uniform(-0.15, 0.15, n),
+        rng.uniform(-0.1, 0.1, n),
+        rng.uniform(0, 6.28, n),
+    )
+
+
+def test_results_do_not_depend_on_batching(setup, demo_models):
+    s, h, T_ct, _ = setup
+    P = grid(demo_models["bottle"], T_ct, R.MAX_BATCH + 37)
+    whole = s.score(ScoreRequest(h, "bottle", P)).counts
+    a = s.score(ScoreRequest(h, "bottle", P[:37])).counts
+    b = s.score(ScoreRequest(h, "bottle", P[37:])).counts
+    for k in whole:
+        assert np.array_equal(whole[k], np.concatenate([a[k], b[k]])), k
+
+
+def test_mixed_model_requests_match_single_model_requests(setup, demo_models):
+    s, h, T_ct, _ = setup
+    Pb, Pw = grid(demo_models["bottle"], T_ct, 20, 1), grid(demo_models["bowl"], T_ct, 30, 2)
+    ids = ["bottle"] * 20 + ["bowl"] * 30
+    order = np.random.default_rng(3).permutation(50)
+    P = np.concatenate([Pb, Pw])
+    mixed = s.score(ScoreRequest(h, [ids[i] for i in order], P[order])).counts
+    sep = {
+        k: np.concatenate([s.score(ScoreRequest(h, "bottle", Pb)).counts[k], s.score(ScoreRequest(h, "bowl", Pw)).counts[k]]) for k in mixed
+    }
+    for k in mixed:
+        assert np.array_equal(mixed[k], sep[k][order]), k
+
+
+def test_true_poses_score_best(setup, demo_models):
+    s, h, T_ct, truth = setup
+    for n in truth:
+        P = np.concatenate([truth[n][None], grid(demo_models[n], T_ct, 200, 7)])
+        c = s.score(ScoreRequest(h, n, P, clutter=True)).cost(alpha=0.5, normalize=True)
+        assert c[0] <= c.min() + 1e-9 and c[0] < np.percentile(c, 5)
+
+
+def test_parent_depth_is_the_min_of_memoised_renders(setup, demo_models, camera):
+    s, h, _, truth = setup
+    pls = [Placement.of(n, P) for n, P in truth.items()]
+    composed = s.compose(h, pls)
+    cam = s.scoring_camera(h)
+    singles = [R.render_full(demo_models[p.model_id].render.meshlets, p.matrix[None], cam)[0] for p in pls]
+    ref = np.min([np.where(d > 0, d, np.inf) for d in singles], axis=0)
+    assert np.array_equal(np.isfinite(composed), np.isfinite(ref))
+    assert np.allclose(composed[np.isfinite(ref)], ref[np.isfinite(ref)])
+    hits = s.stats["memo_hits"]
+    s.compose(h, pls)
+    assert s.stats["memo_hits"] == hits + len(pls)
+
+
+def test_streams_of_batch_sizes_do_not_recompile(setup, demo_models):
+    from perch_jax.scoring import cost as C
+
+    s, h, T_ct, _ = setup
+    s.score(ScoreRequest(h, "bottle", grid(demo_models["bottle"], T_ct, 200, 11)))
+    before = (R.prepass._cache_size(), C.edge_counts._cache_size(), R.raster_items._cache_size())
+    for i, n in enumerate([130, 250, 199, 256, 140, 222]):
+        s.score(ScoreRequest(h, "bottle", grid(demo_models["bottle"], T_ct, n, 20 + i)))
+    after = (R.prepass._cache_size(), C.edge_counts._cache_size(), R.raster_items._cache_size())
+    assert after[0] == before[0] and after[1] == before[1]
+    assert after[2] - before[2] <= len(R.KERNELS)
+
+
+def test_candidate_subsets_score_as_fresh_renders(setup, demo_models):
+    """Subsets of a candidate set (every batch bucket, and two chunks) count exactly what
+    rendering them anew does."""
+    s, h, T_ct, truth = setup
+    N = R.MAX_BATCH + 188
+    P = grid(demo_models["bowl"], T_ct, N, 31)
+    cid = s.add_candidates(h, "bowl", P)
+    parent = [Placement.of("bottle", truth["bottle"])]
+    rng = np.random.default_rng(5)
+    for n in (3, 40, 150, 300, N):
+        idx = np.sort(rng.choice(N, n, replace=False))
+        got = s.score_candidates(cid, parent, idx).counts
+        ref = s.score(ScoreRequest(h, "bowl", P[idx], parent=parent)).counts
+        if n >= 40:  # the comparison is not vacuous: candidates seen, some hiding the bottle
+            assert got["n_visible"].sum() > 0 and got["n_occluding"].sum() > 0
+        for k in got:
+            assert np.array_equal(got[k], ref[k]), (n, k)
+
+
+def test_baseline_counts_equal_the_scorer(setup, demo_models):
+    pytest.importorskip("libusb_package")
+    from perch_jax.scoring.baseline import BaselineScorer
+
+    try:
+        base = BaselineScorer({n: demo_models[n] for n in ("bottle", "bowl")}, setup[0].scene(setup[1]))
+    except ImportError as e:
+        pytest.skip(f"open3d unavailable: {e}")
+    s, h, T_ct, _ = setup
+    for n in ("bottle", "bowl"):
+        P = grid(demo_models[n], T_ct, 96, 5).astype(np.float32)
+        ours = s.score(ScoreRequest(h, n, P)).counts
+        theirs = base.score(n, P)
+        for i, k in enumerate(["n_drawn", "n_occluding", "n_visible", "n_clutter", "n_r", "j_r", "n_o", "j_o"]):
+            diff = np.abs(theirs[:, i] - ours[k])
+            # Embree and our renderer differ on pixel centres exactly on an edge, at most 1 pixel.
+            assert diff.max() <= 2 and (diff > 0).mean() < 0.05, (n, k, diff.max())
+
+
+def test_bench_quick_json_smoke(tmp_path):
+    """A tiny bench run prints one JSON line with the promised keys (the real runs are in BENCHMARKS.md)."""
+    code = (
+        "import json, sys; from perch_jax.scoring import bench; "
+        "r = bench.run(quick=True, resolutions=[(160, 120)], batches=[16], n_models=2, baseline=False); print(json.dumps(r))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    for k in (
+        "hypotheses_per_s",
+        "baseline_hypotheses_per_s",
+        "ratio",
+        "resolution",
+        "faces",
+        "batch",
+        "device",
+        "jax_version",
+        "peak_rss_mb",
+    ):
+        assert k in r
+    assert r["hypotheses_per_s"] > 0 and r["resolution"] == "160x120"
