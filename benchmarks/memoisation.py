@@ -40,7 +40,7 @@ def main():
             P.forget()
             P.reuse = reuse
             t0 = time.perf_counter()
-            res = search(P, cfg.alpha, None)
+            res, _ = search(P, cfg.alpha, None)
             out[reuse] = (res, P.hypotheses_scored, time.perf_counter() - t0)
         (a_res, a_n, a_t), (b_res, b_n, b_t) = out[False], out[True]
         same = a_res.cost == b_res.cost and a_res.path == b_res.path

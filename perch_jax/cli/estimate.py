@@ -7,7 +7,7 @@ import pathlib
 
 import numpy as np
 
-from perch_jax.cli.output import parse_ids, say
+from perch_jax.cli.output import parse_floats, parse_ids, say
 from perch_jax.errors import InputError
 
 
@@ -18,9 +18,16 @@ def add_parser(sub) -> None:
     x.add_argument("--im-id", type=int, required=True)
     x.add_argument("--obj-ids", help="comma-separated object ids (repeat an id for replicates); default: the ground truth's")
     x.add_argument("--mask", help="PNG: non-zero pixels form the workspace")
+    x.add_argument(
+        "--up", help="X,Y,Z: roughly where 'up' is in the camera frame, e.g. 0,-1,0 for image-up (default: found from the frame)"
+    )
+    x.add_argument("--camera-from-table", help="JSON file: the 4x4 camera-from-table transform (m, +z up); skips table finding")
     x.add_argument("--clutter", type=float, help="C-PERCH clutter penalty alpha (implies --method cperch for perch)")
     x.add_argument("--w", type=float, default=2.0, help="suboptimality bound of the search (default 2)")
     x.add_argument("--time-limit", type=float, default=30.0, help="seconds (default 30)")
+    x.add_argument(
+        "--max-expansions", type=int, help="a budget of search expansions: reproducible on any machine when the time limit is not reached"
+    )
     x.add_argument("--method", default="cperch", choices=["perch", "cperch", "d2p", "greedy", "bficp"])
     x.add_argument("--detections", help="JSON list of {label, box: [x0, y0, x1, y1], confidence} for d2p")
     x.add_argument("--grid-step", type=float, default=0.04, help="x-y discretisation in metres (default 0.04)")
@@ -52,6 +59,16 @@ def _detections(path: str) -> list:
     return detections
 
 
+def _camera_from_table(path: str) -> np.ndarray:
+    p = pathlib.Path(path)
+    if not p.exists():
+        raise InputError("camera_from_table", f"no such file: {p}")
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError("camera_from_table", f"{p} is not valid JSON: {e}") from None
+
+
 def run(args) -> int:
     from perch_jax.data.bop import BopDataset, write_results
     from perch_jax.estimation.config import EstimatorConfig
@@ -65,12 +82,17 @@ def run(args) -> int:
     mask = _mask(args.mask) if args.mask else None
     detections = _detections(args.detections) if args.detections else None
     cfg = EstimatorConfig(
-        method=args.method, w=args.w, time_limit=args.time_limit, alpha=args.clutter if args.clutter is not None else 0.5,
+        method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
         detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step,
     )  # fmt: skip
     if args.clutter is not None and args.method == "perch":
         cfg.method = "cperch"
-    res, ests, dt = estimate_image(ds, args.scene_id, args.im_id, obj_ids, cfg, mask=mask, progress=say)
+    table = {}
+    if args.camera_from_table:
+        table["camera_from_table"] = _camera_from_table(args.camera_from_table)
+    if args.up:
+        table["up"] = parse_floats(args.up, 3, "up")
+    res, ests, dt = estimate_image(ds, args.scene_id, args.im_id, obj_ids, cfg, mask=mask, progress=say, **table)
     write_results(args.out, ests)
     for o in res.objects:
         say(f"{o.model}: x {o.x:+.3f} y {o.y:+.3f} m, yaw {np.degrees(o.yaw):+6.1f} deg, rest {o.rest}, cost {o.cost:.3f}")

@@ -43,10 +43,22 @@ def _load_json(path: pathlib.Path, field: str):
         raise InputError(field, f"{path} is not valid JSON: {e}") from None
 
 
-def pose_from_bop(R9, t3_mm) -> np.ndarray:
-    """(4, 4) camera-from-model in metres from BOP's cam_R_m2c (9, row-major) and cam_t_m2c (mm)."""
+ROTATION_TOLERANCE = 0.01  # |R R^T - I| accepted (and projected onto a rotation) in annotations
+
+
+def pose_from_bop(R9, t3_mm, field: str = "cam_R_m2c") -> np.ndarray:
+    """(4, 4) camera-from-model in metres from BOP's cam_R_m2c (9, row-major) and cam_t_m2c (mm).
+
+    Annotations store rotations with a few digits (LM-O's driller is off orthonormal by 2e-3):
+    a matrix within ROTATION_TOLERANCE of a rotation is replaced by the nearest rotation (SVD);
+    anything further is refused, naming ``field``.
+    """
+    R = np.asarray(R9, float).reshape(3, 3)
+    if not np.all(np.isfinite(R)) or np.abs(R @ R.T - np.eye(3)).max() > ROTATION_TOLERANCE or np.linalg.det(R) <= 0:
+        raise InputError(field, "is not a rotation matrix (orthonormal, det +1)")
+    U, _, Vt = np.linalg.svd(R)
     T = np.eye(4)
-    T[:3, :3] = np.asarray(R9, float).reshape(3, 3)
+    T[:3, :3] = U @ Vt
     T[:3, 3] = np.asarray(t3_mm, float).reshape(3) / 1000.0
     return T
 
@@ -286,8 +298,9 @@ def read_results(path) -> list[Estimate]:
                 raise InputError("results", f"{p.name} line {n}: cannot parse {row}") from None
             if len(R) != 9 or len(t) != 3:
                 raise InputError("results", f"{p.name} line {n}: R needs 9 numbers and t 3")
+            pose = pose_from_bop(R, t, field=f"results ({p.name} line {n}): R")
             try:
-                out.append(Estimate(int(row[0]), int(row[1]), int(row[2]), float(row[3]), pose_from_bop(R, t), float(row[6])))
+                out.append(Estimate(int(row[0]), int(row[1]), int(row[2]), float(row[3]), pose, float(row[6])))
             except ValueError:
                 raise InputError("results", f"{p.name} line {n}: cannot parse {row}") from None
     return out

@@ -70,6 +70,12 @@ class SynthConfig:
     seed: int = 0
     models: str = "auto"  # "ycbv", "demo", "auto" (ycbv when present), or a folder of meshes in mm
     gap_mm: tuple[float, float] = (0.0, 8.0)
+    # Real objects sit off the plane fitted to the table (YCB-Video: lowest points 6-17 mm below
+    # it, up axes ~10 degrees off; BENCHMARKS.md, real frames): each modelled object is lifted by
+    # U(-lift, lift) mm and tilted by U(0, tilt) degrees about a random horizontal axis through
+    # its origin. 0, 0 (the default) keeps the datasets of earlier versions.
+    rest_lift_mm: float = 0.0
+    rest_tilt_deg: float = 0.0
 
 
 @dataclasses.dataclass
@@ -214,6 +220,19 @@ def place(items: list[_Item], rng, gap_mm=(0.0, 8.0), region=0.35, view=None, al
 ROOM_EDGE = 0.08  # room surfaces are split into triangles no longer than this (m)
 
 
+def _off_rest(T: np.ndarray, rng, lift: float, tilt_deg: float) -> np.ndarray:
+    """A table-from-model pose lifted by U(-lift, lift) and tilted by U(0, tilt) about a random
+    horizontal axis through the model origin."""
+    from scipy.spatial.transform import Rotation
+
+    a = rng.uniform(0, 2 * math.pi)
+    R = Rotation.from_rotvec(math.radians(rng.uniform(0, tilt_deg)) * np.array([math.cos(a), math.sin(a), 0.0])).as_matrix()
+    out = T.copy()
+    out[:3, :3] = R @ T[:3, :3]
+    out[2, 3] += rng.uniform(-lift, lift)
+    return out
+
+
 def _box_item(name, extents, centre) -> tuple[trimesh.Trimesh, np.ndarray]:
     """A room box (table top, floor) finely triangulated: the renderer skips triangles with a vertex
     behind the camera, which for a two-triangle table top seen from above it would be."""
@@ -302,6 +321,9 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
         poses = [None] * len(items)
         for i, T in zip(order, poses_o):
             poses[i] = T
+        if config.rest_lift_mm > 0 or config.rest_tilt_deg > 0:
+            for i in range(len(chosen)):
+                poses[i] = _off_rest(poses[i], rng, config.rest_lift_mm / 1000.0, config.rest_tilt_deg)
         centre = np.mean([T[:2, 3] for T in poses[: len(chosen)]], 0)
         # A camera a robot would have: no object nearer than 35 cm (corners of the objects'
         # bounding boxes), looking at the group.
@@ -326,6 +348,8 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
             # Behind the objects as seen from the camera, beyond the table's edge.
             cam_xy = np.linalg.inv(T_ct)[:2, 3]
             away = centre - cam_xy
+            if np.linalg.norm(away) < 1e-3:  # a camera straight above: any side
+                away = np.array([math.cos(azimuth_rad := math.radians(azimuth)), math.sin(azimuth_rad)])
             away /= np.linalg.norm(away)
             c = centre + away * (max(table_size[:2]) / 2 + rng.uniform(0.05, 0.3))
             yaw = math.atan2(away[1], away[0])

@@ -46,12 +46,19 @@ class EstimatorConfig:
     w: suboptimality bound of Focal-MHA*. grid_step: x-y discretisation (m); yaw_step_deg: yaw
     discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
     alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
-    time_limit: seconds for the search (the best scene found so far is returned); clutter: for
+    time_limit: seconds for everything, set-up included (the best scene found so far is
+    returned); max_expansions: a budget of expansions over all searches (each may overshoot it by
+    one round of its queues: 2 for C-PERCH), which makes a run
+    reproducible on any machine when the time limit is not reached; anytime: keep searching
+    with w falling towards 1 after a solution, while time and expansions are left; clutter: for
     "d2p", search in C-PERCH mode; max_edge_cost: successors dearer than this (at their grid pose,
     before refinement) are dropped; null_cost: the cost of declaring an object not found (with
     normalised costs, 1.0 is the cost of an object placed where nothing was observed);
     min_support: a hypothesis is kept when at least this fraction of its camera-facing surface
-    samples found an observed surface point within half a grid step after refinement.
+    samples found an observed surface point within half a grid step after refinement;
+    max_lift, max_tilt_deg: how far set-up ICP may move a hypothesis off the plane (m) and tilt it
+    (degrees); both 0: planar ICP (x, y, yaw) only. Defaults chosen on the real frames, where
+    objects sit up to 17 mm and ~10 degrees off the fitted plane (BENCHMARKS.md, real frames).
     """
 
     method: str = "cperch"
@@ -66,6 +73,7 @@ class EstimatorConfig:
     icp_iterations: int = 15
     time_limit: float | None = 30.0
     max_expansions: int | None = None
+    anytime: bool = True
     scoring_width: int = 160
     occlusion_tolerance: float = 0.05
     min_visible: float = 0.05
@@ -78,6 +86,8 @@ class EstimatorConfig:
     max_edge_cost: float = 1.5
     null_cost: float = 1.0
     min_support: float = 0.05
+    max_lift: float = 0.02
+    max_tilt_deg: float = 10.0
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -92,6 +102,8 @@ class EstimatorConfig:
             raise InputError("alpha", "must be >= 0")
         if self.time_limit is not None and self.time_limit <= 0:
             raise InputError("time_limit", "must be positive")
+        if self.max_expansions is not None and not (isinstance(self.max_expansions, int) and self.max_expansions >= 1):
+            raise InputError("max_expansions", f"must be a whole number >= 1, got {self.max_expansions!r}")
         if self.method == "d2p" and not self.detections:
             raise InputError("detections", "D2P needs detections (label, box, confidence)")
 
@@ -137,7 +149,11 @@ class Result:
     status: "solved" (within the bound), "time_limit"/"expansion_limit" (best found so far), or
     "fallback" (the search found no complete scene in time: one completed depth first, see
     ``estimator.dive``, is returned).
-    bound: proven factor cost <= bound * best cost over the grid hypotheses (inf when unknown).
+    bound: proven factor: cost <= bound x the cost of the cheapest complete scene of the tree as
+    the search left it, where each placement costs its grid-pose cost, or its refined (ICP) cost
+    where the search evaluated that lazy edge (inf when unknown). It is not a bound over refined
+    poses the search never evaluated: lazy estimates are the grid-pose costs, an upper bound of
+    the refined cost (tests/estimation check it by exhaustive enumeration of that tree).
     """
 
     objects: list[ObjectEstimate]

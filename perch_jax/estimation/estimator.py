@@ -19,6 +19,7 @@ pose particle weighted by the prior mass of the alphas that produced it.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -26,6 +27,7 @@ import numpy as np
 
 from perch_jax.estimation import baselines, heuristics
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
+from perch_jax.estimation.keys import key_of
 from perch_jax.estimation.problem import set_up
 from perch_jax.estimation.tree import SceneTree
 from perch_jax.scene.observation import Observation
@@ -33,14 +35,55 @@ from perch_jax.scoring.scorer import Placement
 from perch_jax.search import Limits, improved_mha_star
 
 
-def search(tree: SceneTree, alpha: float, time_limit: float | None):
-    """Focal-MHA* over the tree for one alpha (costs depend on alpha; renders do not)."""
+def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansions: int | None = None):
+    """Focal-MHA* over the tree for one alpha (costs depend on alpha; renders do not), anytime.
+
+    The first search runs at ``cfg.w``. With ``cfg.anytime``, while time and expansions are left
+    after a solved search, it searches again with w halved towards 1 (w_k = 1 + (w - 1) / 2^k,
+    1 once under 1.05), reusing every memoised count and evaluated edge, and keeps the cheapest
+    scene; it stops early only when a search at w = 1 is solved. With neither a time limit nor an
+    expansion budget there is nothing to bound a search at w = 1, so it stops at the first
+    solution within ``cfg.w``. ``max_expansions`` (default
+    ``cfg.max_expansions``) bounds the expansions of all the searches together.
+
+    Returns (Result, runs): the best search result, its ``bound`` and ``lower_bound`` those of the
+    last search (the tree's edge costs only fall as edges are evaluated, so the last search's
+    lower bound is the one that holds over the tree as it stands); runs lists each search as
+    {w, status, cost, expanded, seconds}.
+    """
     tree.use_alpha(alpha)
     cfg = tree.cfg
     hs = [lambda s: heuristics.h_depth(tree, s), lambda s: heuristics.h_overlap(tree, s)]
     if cfg.method == "d2p":
         hs += heuristics.detection_heuristics(tree)
-    return improved_mha_star(tree, None, hs, w=cfg.w, variant="focal", limits=Limits(time=time_limit, expansions=cfg.max_expansions))
+    deadline = None if time_limit is None else time.perf_counter() + time_limit
+    left = cfg.max_expansions if max_expansions is None else max_expansions
+    w, best, runs = cfg.w, None, []
+    while True:
+        t = None if deadline is None else max(0.0, deadline - time.perf_counter())
+        res = improved_mha_star(tree, None, hs, w=w, variant="focal", limits=Limits(time=t, expansions=left))
+        runs.append(
+            {"w": w, "status": res.status, "cost": res.cost, "expanded": res.stats.expanded, "seconds": round(res.stats.seconds, 3)}
+        )
+        if best is None or res.cost < best.cost:
+            best = res
+        if left is not None:
+            left -= res.stats.expanded
+        # no limit at all: nothing bounds a search at w = 1, so stop at the first solution within w
+        unbounded = deadline is None and left is None
+        done = res.status != "solved" or w <= 1.0 or not cfg.anytime or unbounded
+        if done or (left is not None and left <= 0) or (deadline is not None and time.perf_counter() >= deadline):
+            break
+        w = 1 + (w - 1) / 2
+        w = 1.0 if w < 1.05 else w
+    last = runs[-1]
+    lb = res.lower_bound
+    if best.goal is not None:
+        bound = 1.0 if best.cost <= lb else (best.cost / lb if lb > 0 else math.inf)
+        if last["status"] == "solved":
+            bound = min(bound, w)
+        best = dataclasses.replace(best, status=last["status"], bound=bound, lower_bound=lb)
+    return best, runs
 
 
 def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int = 3):
@@ -72,12 +115,11 @@ def objects_of(tree: SceneTree, gids, independent: bool = False) -> list[ObjectE
     """The placed objects of a path of gids (each scored given the ones before it, or alone when ``independent``)."""
     out, prefix = [], []
     for gid in gids:
-        key = frozenset() if independent else frozenset(prefix)
+        key = () if independent else key_of(prefix)
         name, P, Tt, refined = tree.placement(key, gid)
         _, i = tree.gid_of[gid]
         prefix.append(gid)
         if i < 0:
-            tree.not_found.append(name)
             continue
         c = tree.cand[name]
         t = tree.terms.get((key, gid)) or (tree.batch_terms(key, gid)[0] if key in tree.batches else {})
@@ -99,6 +141,7 @@ def estimate(
     config: EstimatorConfig | None = None,
     *,
     camera_from_table=None,
+    up=None,
     mask=None,
     bounds=None,
     scorer=None,
@@ -106,13 +149,15 @@ def estimate(
 ) -> Result:
     """Estimate the poses of ``objects`` (a list of ObjectModel; repeat a model for replicates).
 
-    See the module docstring. ``camera_from_table`` skips plane estimation; ``mask`` (image) and
-    ``bounds`` (table-frame x_min, x_max, y_min, y_max) restrict the workspace.
+    See the module docstring. ``camera_from_table`` ((4, 4), +z up from the table) skips plane
+    estimation; ``up`` (3 numbers, camera frame) is the direction the table's normal is looked for
+    around instead of image-up; ``mask`` (image) and ``bounds`` (table-frame x_min, x_max, y_min,
+    y_max) restrict the workspace.
     """
     cfg = config or EstimatorConfig()
     t0 = time.perf_counter()
     problem = set_up(
-        observation, objects, cfg, camera_from_table=camera_from_table, mask=mask, bounds=bounds, scorer=scorer, progress=progress
+        observation, objects, cfg, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress
     )
     tree = SceneTree(problem)
     say = problem.say
@@ -122,19 +167,24 @@ def estimate(
         objs = objects_of(tree, gids, independent=True)
         status, bound, st = "solved", math.inf, {}
     else:
-        alphas = list(cfg.alpha_sweep) if cfg.alpha_sweep and cfg.clutter_mode else [cfg.alpha]
+        # the answer is always the one at cfg.alpha (costs of different alphas do not compare);
+        # the sweep adds pose particles
+        alphas = sorted(set(cfg.alpha_sweep) | {cfg.alpha}) if cfg.alpha_sweep and cfg.clutter_mode else [cfg.alpha]
         runs = []
         # 90 % of what is left to the search; the rest for a dive if it finds no complete scene
         left = None if cfg.time_limit is None else max(0.5, 0.9 * (cfg.time_limit - (time.perf_counter() - t0)))
+        anytime = {}
         for a in alphas:
-            res = search(tree, a, None if left is None else left / len(alphas))
+            res, tries = search(tree, a, None if left is None else left / len(alphas))
+            anytime[a] = tries
             say(
-                f"alpha {a:g}: {res.status}, cost {res.cost:.4f}, {res.stats.expanded} expansions, {res.stats.generated} successors [{time.perf_counter() - t0:.1f} s]"
+                f"alpha {a:g}: {res.status}, cost {res.cost:.4f}, {sum(t['expanded'] for t in tries)} expansions in {len(tries)} searches (w {tries[-1]['w']:g} last) [{time.perf_counter() - t0:.1f} s]"
             )
             runs.append((a, res))
-        a, res = min(runs, key=lambda r: (r[0] != cfg.alpha, r[1].cost))
+        a, res = next(r for r in runs if r[0] == cfg.alpha)
         tree.use_alpha(a)  # its refined poses
-        st = res.stats.as_dict()
+        st = dict(res.stats.as_dict(), searches=anytime[a])
+        st["expanded"] = sum(t["expanded"] for t in anytime[a])  # all the searches of this alpha
         dived = None
         if res.status != "solved":  # out of time: a scene completed depth first may be better
             dived = dive(tree, a, None if cfg.time_limit is None else t0 + cfg.time_limit)
@@ -157,9 +207,10 @@ def estimate(
     stats = dict(
         st,
         hypotheses=problem.hyp.n,
+        hypotheses_grid=problem.hyp.n_grid,  # before the max_hypotheses budget, ICP and merging
         hypotheses_scored=tree.hypotheses_scored,
         seconds=round(time.perf_counter() - t0, 3),
-        not_found=sorted(set(tree.not_found)),
+        not_found=sorted(tree.gid_of[g][0] for g in gids if tree.gid_of[g][1] < 0),
     )
     return Result(
         objs,
@@ -176,8 +227,20 @@ def estimate(
     )
 
 
+def prior_mass(alphas) -> dict:
+    """Each alpha's mass under a uniform prior on [min, max] of the sweep: the length of the
+    interval of alphas nearer to it than to any other, over (max - min). One alpha: mass 1."""
+    a = sorted(set(alphas))
+    if len(a) == 1:
+        return {a[0]: 1.0}
+    edges = [a[0]] + [(x + y) / 2 for x, y in zip(a, a[1:])] + [a[-1]]
+    span = a[-1] - a[0]
+    return {x: (edges[k + 1] - edges[k]) / span for k, x in enumerate(a)}
+
+
 def _particles(tree: SceneTree, runs) -> list:
-    """Group the alpha sweep's solutions into weighted pose particles (Eq. 4.7, uniform prior)."""
+    """Group the alpha sweep's solutions into pose particles weighted by the prior mass of the
+    alphas that produced them (Eq. 4.7, uniform prior over the sweep's range)."""
     groups: list[dict] = []
     for a, res in runs:
         if res.goal is None:
@@ -191,5 +254,5 @@ def _particles(tree: SceneTree, runs) -> list:
                 break
         else:
             groups.append({"key": key, "alphas": [a], "objects": objs})
-    n = sum(len(g["alphas"]) for g in groups)
-    return [{"weight": len(g["alphas"]) / n, "alphas": g["alphas"], "objects": g["objects"]} for g in groups]
+    mass = prior_mass([a for a, res in runs if res.goal is not None])
+    return [{"weight": sum(mass[a] for a in g["alphas"]), "alphas": g["alphas"], "objects": g["objects"]} for g in groups]

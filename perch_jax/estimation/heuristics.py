@@ -15,6 +15,7 @@ import numpy as np
 
 from perch_jax.errors import InputError
 from perch_jax.estimation.config import parse_detection
+from perch_jax.estimation.keys import key_of
 
 
 def h_depth(tree, s) -> float:
@@ -24,7 +25,7 @@ def h_depth(tree, s) -> float:
 def h_overlap(tree, s) -> float:
     got, prefix = 0, []
     for gid in s.gids:
-        key = frozenset(prefix)
+        key = key_of(prefix)
         t = tree.terms.get((key, gid))
         if t is None and key in tree.batches:
             t = tree.batch_terms(key, gid)[0]

@@ -39,12 +39,14 @@ class Hypotheses:
       gid_of: gid -> (model name, index in its set; -1 for the model's "not found" placement).
       null_gid: model name -> the gid of its "not found" placement.
       n: the number of hypotheses (not-found placements excluded).
+      n_grid: the number of grid hypotheses before the budget, ICP and pruning.
     """
 
     cand: dict
     gid_of: list
     null_gid: dict
     n: int
+    n_grid: int = 0
 
 
 def yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> float:
@@ -69,14 +71,16 @@ def yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> fl
 
 
 def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: float):
-    """(rest, x, y, yaw, hulls) of the model's grid hypotheses: cells whose footprint disc holds observed points."""
-    rests, X, Y, A, hulls = [], [], [], [], []
+    """(rest, x, y, yaw, hulls, support) of the model's grid hypotheses: cells whose footprint disc
+    holds observed points; support is how many it holds."""
+    rests, X, Y, A, hulls, support = [], [], [], [], [], []
     for k, T in enumerate(model.resting.transforms):
         period = yaw_period(model, T)
         yaws = np.array([0.0]) if period == 0 else np.arange(0, period - 1e-9, math.radians(yaw_step_deg))
         fp = footprint_hulls(model, T, np.array([0.0]))[0]
         radius = float(np.linalg.norm(fp, axis=1).max())
-        near = np.array([len(r) > 0 for r in tree.query_ball_point(cells, radius)])
+        held = np.asarray(tree.query_ball_point(cells, radius, return_length=True))
+        near = held > 0
         c = cells[near]
         H = footprint_hulls(model, T, yaws)  # (Y, V, 2)
         for iy, a in enumerate(yaws):
@@ -85,8 +89,39 @@ def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: fl
             Y.append(c[:, 1])
             A.append(np.full(len(c), a))
             hulls.append(H[iy][None] + c[:, None, :])
-    rests, X, Y, A = (np.concatenate(v) if v else np.zeros(0) for v in (rests, X, Y, A))
-    return rests, X, Y, A, (np.concatenate(hulls) if hulls else np.zeros((0, 0, 2)))
+            support.append(held[near])
+    rests, X, Y, A, support = (np.concatenate(v) if v else np.zeros(0) for v in (rests, X, Y, A, support))
+    return rests, X, Y, A, (np.concatenate(hulls) if hulls else np.zeros((0, 0, 2))), support
+
+
+def _within_budget(grids: dict, budget: int) -> dict:
+    """Each model's grid cut to its share of ``budget`` hypotheses, keeping those whose footprint
+    disc holds the most observed points (a cheap root score: no rendering). Shares go to each
+    (model, resting pose) in proportion to its grid size, and the ranking is within it: a
+    resting pose with a small footprint (a drill upright) holds fewer points than one lying down
+    and must not lose all its cells to it. Returns model name -> indices kept (increasing)."""
+    total = sum(len(g[1]) for g in grids.values())
+    keep = {}
+    for name, g in grids.items():
+        n = len(g[1])
+        if total <= budget:
+            keep[name] = np.arange(n)
+            continue
+        parts = []
+        for r in np.unique(g[0]):
+            idx = np.flatnonzero(g[0] == r)
+            share = max(1, int(budget * len(idx) / total))
+            parts.append(idx[np.argsort(-g[5][idx], kind="stable")[:share]])
+        keep[name] = np.sort(np.concatenate(parts))
+    return keep
+
+
+def _move_hulls(hulls, X, Y, dx, dy, dth):
+    """Footprints (N, V, 2) of hypotheses at (X, Y) turned by dth about their origin and moved by (dx, dy)."""
+    cs, sn = np.cos(dth), np.sin(dth)
+    rel = hulls - np.stack([X, Y], 1)[:, None, :]
+    turned = np.stack([cs[:, None] * rel[..., 0] - sn[:, None] * rel[..., 1], sn[:, None] * rel[..., 0] + cs[:, None] * rel[..., 1]], -1)
+    return turned + np.stack([X + dx, Y + dy], 1)[:, None, :]
 
 
 def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls):
@@ -99,22 +134,37 @@ def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls):
         iterations=cfg.icp_iterations,
     )  # fmt: skip
     alive = matches >= np.maximum(8, cfg.min_support * facing)
+    if len(alive) and not alive.any():  # keep the best-supported one: the model stays in the search (or is "not found")
+        alive[int(np.argmax(matches))] = True
     rests, X, Y, A, hulls, motion, matches = (v[alive] for v in (rests, X, Y, A, hulls, motion, matches))
     moved = matches >= 10
     dx, dy, dth = (np.where(moved, motion[:, k], 0.0) for k in range(3))
+    hulls = _move_hulls(hulls, X, Y, dx, dy, dth)
     X, Y, A = X + dx, Y + dy, A + dth
-    cs, sn = np.cos(dth), np.sin(dth)
-    rel = hulls - np.stack([X - dx, Y - dy], 1)[:, None, :]
-    hulls = (
-        np.stack([cs[:, None] * rel[..., 0] - sn[:, None] * rel[..., 1], sn[:, None] * rel[..., 0] + cs[:, None] * rel[..., 1]], -1)
-        + np.stack([X, Y], 1)[:, None, :]
-    )
     key = np.stack([rests, np.round(X / 0.01), np.round(Y / 0.01), np.round((A % (2 * np.pi)) / (math.radians(cfg.yaw_step_deg) / 4))], 1)
     # of each group, keep the hypothesis with the most correspondences (the best fit)
     by_fit = np.argsort(-matches, kind="stable")
     _, first = np.unique(key[by_fit], axis=0, return_index=True)
     first = np.sort(by_fit[first])
     return rests[first], X[first], Y[first], A[first], hulls[first]
+
+
+def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
+    """Local 6-DoF ICP of the planar-refined survivors (``max_lift``, ``max_tilt_deg``): their poses
+    may leave the plane a little (see scoring.refine.icp_local_points). Returns (table poses, x, y,
+    yaw, hulls) moved by it; a hypothesis with under 10 correspondences stays where it was."""
+    motion, matches, _ = scorer.refine_local_poses(
+        scene, name, T_ct @ Tt, T_ct, max_dist=cfg.grid_step / 4, max_shift=cfg.grid_step / 4, max_lift=cfg.max_lift,
+        max_turn=math.radians(cfg.yaw_step_deg) / 4, max_tilt=math.radians(cfg.max_tilt_deg), iterations=cfg.icp_iterations,
+    )  # fmt: skip
+    motion = np.where((matches >= 10)[:, None], motion, 0.0).astype(np.float64)
+    from scipy.spatial.transform import Rotation
+
+    out = Tt.copy()
+    out[:, :3, :3] = Rotation.from_rotvec(motion[:, :3]).as_matrix() @ Tt[:, :3, :3]
+    out[:, :3, 3] = Tt[:, :3, 3] + motion[:, 3:]
+    dx, dy, dth = motion[:, 3], motion[:, 4], motion[:, 2]
+    return out, X + dx, Y + dy, A + dth, _move_hulls(hulls, X, Y, dx, dy, dth)
 
 
 def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.ndarray, cloud_xy: np.ndarray, say, t0: float) -> Hypotheses:
@@ -134,15 +184,23 @@ def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.nda
     cells = np.stack([GX.reshape(-1), GY.reshape(-1)], 1)
     tree = cKDTree(cloud_xy)
     cand, gid_of, total = {}, [], 0
-    for name, m in models.items():
-        rests, X, Y, A, hulls = _grid(m, cells, tree, cfg.yaw_step_deg)
-        if len(X) == 0:
+    grids = {name: _grid(m, cells, tree, cfg.yaw_step_deg) for name, m in models.items()}
+    for name, g in grids.items():
+        if len(g[1]) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
+    n_grid = sum(len(g[1]) for g in grids.values())
+    keep = _within_budget(grids, cfg.max_hypotheses)
+    if n_grid > cfg.max_hypotheses:
+        say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported per model")
+    for name, m in models.items():
+        rests, X, Y, A, hulls, _ = (v[keep[name]] for v in grids[name])
         if cfg.icp:
             rests, X, Y, A, hulls = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls)
         if len(X) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
         Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)
+        if cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
+            Tt, X, Y, A, hulls = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls)
         cid = scorer.add_candidates(scene, name, T_ct @ Tt)
         base = len(gid_of)
         gid_of += [(name, i) for i in range(len(X))]
@@ -153,10 +211,6 @@ def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.nda
             "base": base, "n": len(X),
         }  # fmt: skip
         total += len(X)
-    if total > cfg.max_hypotheses:
-        raise InputError(
-            "grid_step", f"{total} hypotheses exceed max_hypotheses={cfg.max_hypotheses}; use a coarser grid or a smaller region"
-        )
     # One "not found" placement per model: the search can always complete a scene, an object
     # that fits nowhere costing as much as the worst placement allowed.
     null_gid = {}
@@ -165,4 +219,4 @@ def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.nda
         gid_of.append((name, -1))
     per_model = ", ".join(f"{n}: {c['n']}" for n, c in cand.items())
     say(f"{total} hypotheses rendered ({per_model}) [{time.perf_counter() - t0:.1f} s]")
-    return Hypotheses(cand, gid_of, null_gid, total)
+    return Hypotheses(cand, gid_of, null_gid, total, n_grid)

@@ -18,6 +18,7 @@ import dataclasses
 import numpy as np
 
 from perch_jax.estimation.footprints import colliding
+from perch_jax.estimation.keys import key_of
 
 
 @dataclasses.dataclass
@@ -57,7 +58,7 @@ def reusable(tree, s, placed: tuple, residual: bool):
         return same, None, None, None
     if residual or not s.gids:
         return None, None, None, None
-    pkey = frozenset(s.gids[:-1])
+    pkey = key_of(s.gids[:-1])
     prev = tree.batches.get(pkey)
     name, P, _, _ = tree.placement(pkey, s.gids[-1])
     expected = placed if P is None else placed[:-1]

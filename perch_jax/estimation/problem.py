@@ -71,8 +71,21 @@ def to_table(T_tc: np.ndarray, pts_cam: np.ndarray) -> np.ndarray:
 def given_table(camera_from_table, shape) -> Table:
     """The support plane of a user-given camera-from-table transform (no plane estimation)."""
     T = check_rigid(camera_from_table, "camera_from_table")
+    if np.linalg.inv(T)[2, 3] <= 0:
+        raise InputError("camera_from_table", "the camera is not above the table: the table frame's +z must point to the camera's side")
     n = T[:3, 2]
     return Table(n, -float(n @ T[:3, 3]), T, np.zeros(shape, bool), np.zeros((0, 2)), 0.0)
+
+
+def check_up(up) -> np.ndarray:
+    """A camera-frame "up" hint as a unit (3,) vector, or InputError naming ``up``."""
+    try:
+        u = np.asarray(up, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError("up", "must be 3 numbers (a direction in the camera frame)") from None
+    if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-9:
+        raise InputError("up", f"must be 3 finite numbers, not all zero, got {up!r}")
+    return u / np.linalg.norm(u)
 
 
 def set_up(
@@ -81,12 +94,17 @@ def set_up(
     config: EstimatorConfig,
     *,
     camera_from_table=None,
+    up=None,
     mask=None,
     bounds=None,
     scorer=None,
     progress=None,
 ) -> Problem:
-    """Validate, find the table, preprocess, register the scene and build the hypotheses."""
+    """Validate, find the table, preprocess, register the scene and build the hypotheses.
+
+    ``camera_from_table`` (4x4) gives the table instead of estimating it; ``up`` (a camera-frame
+    direction) is the hint the table's normal is looked for around.
+    """
     config.validate()
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
@@ -97,7 +115,12 @@ def set_up(
         if not isinstance(m, ObjectModel):
             raise InputError("objects", f"expected ObjectModel instances, got {type(m).__name__}")
     unique = {m.name: m for m in models}
-    table = given_table(camera_from_table, observation.depth.shape) if camera_from_table is not None else estimate_table(observation)
+    if camera_from_table is not None:
+        table = given_table(camera_from_table, observation.depth.shape)
+    elif up is not None:
+        table = estimate_table(observation, up_hint=check_up(up))
+    else:
+        table = estimate_table(observation)
     pre = preprocess(observation, table, mask=mask, bounds=bounds)
     T_ct = pre.table.camera_from_table
     T_tc = np.linalg.inv(T_ct)

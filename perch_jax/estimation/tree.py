@@ -22,19 +22,20 @@ import numpy as np
 from perch_jax.estimation import memo
 from perch_jax.estimation.footprints import colliding
 from perch_jax.estimation.icp import apply_3dof, icp_3dof
+from perch_jax.estimation.keys import key_of
 from perch_jax.estimation.problem import Problem
 from perch_jax.scoring.scorer import Placement, ScoreRequest
 from perch_jax.search import Successors
 
 
 class State:
-    """A set of placed candidates (order kept for display; equality is set equality)."""
+    """A multiset of placed candidates (order kept for display; equality is multiset equality)."""
 
     __slots__ = ("gids", "key")
 
     def __init__(self, gids: tuple):
         self.gids = gids
-        self.key = frozenset(gids)
+        self.key = key_of(gids)
 
     def __hash__(self):
         return hash(self.key)
@@ -66,12 +67,11 @@ class SceneTree:
         self._by_alpha: dict = {}
         self.use_alpha(p.cfg.alpha)
         self.hypotheses_scored = 0
-        self.not_found: list[str] = []
 
     def use_alpha(self, alpha: float) -> None:
         """Make alpha current: its costs, and the refinements its searches kept."""
         self.alpha = alpha
-        self.refined, self.terms = self._by_alpha.setdefault(alpha, ({}, {}))
+        self.refined, self.terms, self.evaluated = self._by_alpha.setdefault(alpha, ({}, {}, {}))
 
     def forget(self) -> None:
         """Drop what earlier searches memoised (for comparisons that must start afresh)."""
@@ -80,7 +80,7 @@ class SceneTree:
 
     # -- states ----------------------------------------------------------------------------
 
-    def placement(self, parent_key: frozenset, gid: int) -> tuple[str, np.ndarray, np.ndarray, bool]:
+    def placement(self, parent_key: tuple, gid: int) -> tuple[str, np.ndarray, np.ndarray, bool]:
         """(model, camera pose, table pose, refined?) of candidate gid added to parent_key (poses
         None for a "not found" placement)."""
         name, i = self.gid_of[gid]
@@ -95,7 +95,7 @@ class SceneTree:
     def placements(self, state: State) -> list[Placement]:
         out, prefix = [], []
         for gid in state.gids:
-            name, P, _, _ = self.placement(frozenset(prefix), gid)
+            name, P, _, _ = self.placement(key_of(prefix), gid)
             if P is not None:
                 out.append(Placement.of(name, P))
             prefix.append(gid)
@@ -113,7 +113,7 @@ class SceneTree:
             if i < 0:
                 prefix.append(gid)
                 continue
-            r = self.refined.get((frozenset(prefix), gid))
+            r = self.refined.get((key_of(prefix), gid))
             c = self.cand[name]
             if r is None:
                 out.append(c["hulls"][i])
@@ -145,7 +145,7 @@ class SceneTree:
         res = np.asarray(residual, float)
         return res / max(self.n_obs / self.K, 1.0) if self.cfg.normalize else res
 
-    def batch_terms(self, parent_key: frozenset, gid: int) -> tuple[dict, float]:
+    def batch_terms(self, parent_key: tuple, gid: int) -> tuple[dict, float]:
         """(counts, grid cost) of candidate gid when its parent was expanded."""
         name, i = self.gid_of[gid]
         if i < 0:
@@ -222,7 +222,23 @@ class SceneTree:
         return Successors(children, costs, lazy=lazy)
 
     def evaluate(self, parent: State, child: State) -> float:
-        """The lazy edge's true cost: ICP-refine the new object, re-render, re-score; keep the better."""
+        """The lazy edge's true cost: ICP-refine the new object, re-render, re-score; keep the better.
+
+        Memoised per alpha (``self.evaluated``): an edge is evaluated once, however often searches
+        meet it. The edge's cost in the tree is then this value; edges never evaluated keep their
+        grid-pose cost.
+        """
+        key = (parent.key, child.gids[-1])
+        if key not in self.evaluated:
+            self.evaluated[key] = self._evaluate(parent, child)
+        return self.evaluated[key]
+
+    def edge_cost(self, parent_key: tuple, gid: int) -> float:
+        """The edge's cost as the tree stands: evaluated (lazy) cost if evaluated, else the grid cost."""
+        got = self.evaluated.get((parent_key, gid))
+        return got if got is not None else self.batch_terms(parent_key, gid)[1]
+
+    def _evaluate(self, parent: State, child: State) -> float:
         gid = child.gids[-1]
         _, grid = self.batch_terms(parent.key, gid)
         name, i = self.gid_of[gid]

@@ -43,7 +43,7 @@ MAX_FACES = 2_000_000  # larger meshes are refused: decimate them first
 MAX_EXTENT_M = 3.0  # objects larger than this (after unit conversion) are refused
 MIN_EXTENT_M = 0.005
 DEFAULT_RENDER_FACES = 1000
-CACHE_VERSION = "1"
+CACHE_VERSION = "4"  # 4: steady resting poses kept (resting.stable_resting_poses)
 
 
 def find_ycbv() -> pathlib.Path | None:

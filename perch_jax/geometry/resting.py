@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, cKDTree
 
 from perch_jax.errors import InputError
 
@@ -73,18 +73,50 @@ def given_resting_poses(mesh: trimesh.Trimesh, rotations, probabilities=None) ->
     return RestingPoses(np.stack([_settle(mesh, r) for r in R]), p, "given")
 
 
+def tipping_angle(mesh: trimesh.Trimesh, T: np.ndarray, contact: float = 0.002) -> float:
+    """How far (radians) a model resting with table-from-model ``T`` must tilt before it tips over:
+    atan(distance from its centre of mass to the edge of its support polygon / the centre's
+    height); 0 when the centre is outside the polygon. The support polygon is the convex hull of
+    the vertices within ``contact`` of the table."""
+    v = mesh.vertices @ T[:3, :3].T + T[:3, 3]
+    com = (mesh.center_mass if mesh.is_watertight else mesh.vertices.mean(0)) @ T[:3, :3].T + T[:3, 3]
+    foot = v[v[:, 2] <= v[:, 2].min() + contact][:, :2]
+    if len(foot) < 3:
+        return 0.0
+    try:
+        hull = foot[ConvexHull(foot).vertices]
+    except Exception:  # degenerate (collinear) support: an edge, not a face
+        return 0.0
+    e0, e1 = hull, np.roll(hull, -1, axis=0)
+    edge = e1 - e0
+    # signed distance of the centre to each edge (counter-clockwise hull: inside is positive)
+    cross = edge[:, 0] * (com[1] - e0[:, 1]) - edge[:, 1] * (com[0] - e0[:, 0])
+    dist = cross / np.maximum(np.linalg.norm(edge, axis=1), 1e-12)
+    margin = float(dist.min())
+    return math.atan2(margin, max(float(com[2] - v[:, 2].min()), 1e-9)) if margin > 0 else 0.0
+
+
 def stable_resting_poses(
     mesh: trimesh.Trimesh,
     floor: float = 0.05,
     merge_tol: float | None = None,
     max_poses: int = 8,
     seed: int = 0,
+    steady_deg: float = 15.0,
 ) -> RestingPoses:
     """Stable resting poses, merged when equivalent up to yaw, above a probability floor.
 
+    The probabilities are trimesh's quasi-static drop model, which underrates the poses people
+    actually put objects in when the object is tall: YCB-Video's pitcher standing upright gets
+    0.027, LM-O's driller 0.03 and glue 0.035. The steadiest pose (the largest
+    ``tipping_angle``) and any that needs ``steady_deg`` to tip over (the pitcher upright: 19
+    degrees, against 13 for its sides; the driller 16, the glue 15.5) are therefore kept whatever
+    their probability, the likely ones first, at most ``max_poses`` in all.
+
     Args:
       mesh: the model (metres).
-      floor: drop merged poses less likely than this (the most likely one is always kept).
+      floor: drop merged poses less likely than this (the most likely one, and the steady ones,
+        are always kept).
       merge_tol: two poses are one when their surfaces coincide within this mean distance (m) after
         the best yaw; default 2% of the model's diameter, at least 2 mm.
       max_poses: keep at most this many (most likely first).
@@ -109,8 +141,11 @@ def stable_resting_poses(
             reps.append(i)
             weight.append(float(probs[i]))
     w = np.asarray(weight)
-    keep = [k for k in range(len(reps)) if w[k] >= floor or k == int(np.argmax(w))]
-    keep = sorted(keep, key=lambda k: -w[k])[:max_poses]
+    tip = [tipping_angle(mesh, settled[reps[k]]) for k in range(len(reps))]
+    steady = [t >= math.radians(steady_deg) or t == max(tip) for t in tip]
+    keep = [k for k in range(len(reps)) if w[k] >= floor or k == int(np.argmax(w)) or steady[k]]
+    # the likely ones first, then the steady ones, at most max_poses
+    keep = sorted(keep, key=lambda k: (not (w[k] >= floor or k == int(np.argmax(w))), -w[k]))[:max_poses]
     T = np.stack([settled[reps[k]] for k in keep])
     p = w[keep] / w[keep].sum()
     return RestingPoses(T, p, "stable")

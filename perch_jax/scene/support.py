@@ -1,12 +1,14 @@
 """The support plane (thesis Sec. 3.6.2): find the table in a depth frame and align to it.
 
 :func:`estimate_table` fits the support plane to a depth frame by RANSAC and least-squares
-refinement, and returns the gravity-aligned table frame (camera-from-table, +z up). To hold on real
-frames it samples only valid pixels (holes are missing data), scores plane hypotheses with a
-depth-dependent inlier band (depth noise grows with z^2), accepts only planes whose normal lies
-within ``max_tilt`` of the expected "up" (so walls and cupboard sides beside the table are not
-tables), and keeps the connected table surface (so a floor or shelf at another height is not
-merged in).
+refinement, and returns the gravity-aligned table frame (camera-from-table, +z up). Nothing is
+assumed of the camera's roll or elevation: :func:`find_up` first takes "up" to be the normal of
+the plane that things stand on and touch (planes of any orientation are candidates), unless the
+caller gives a hint. To hold on real frames it samples only valid pixels (holes are missing
+data), scores plane hypotheses with a depth-dependent inlier band (depth noise grows with z^2),
+accepts only planes whose normal lies within ``max_tilt`` of "up" (so walls and cupboard sides
+beside the table are not tables), and keeps the connected table surface (so a floor or shelf at
+another height is not merged in).
 """
 
 from __future__ import annotations
@@ -59,6 +61,22 @@ class Table:
         return points @ T[:3, :3].T + T[:3, 3]
 
 
+def _sample_points(obs: Observation, sample: int, seed: int):
+    """(valid (H, W), points (H, W, 3), points (H*W, 3), valid (H*W,), a sample of at most ``sample``
+    valid points (S, 3), their inlier bands (S,), the rng) for plane finding."""
+    valid = obs.valid
+    if valid.sum() < 100:
+        raise InputError("depth", "too few valid pixels to find a support plane")
+    P = obs.camera.backproject(obs.depth)
+    allp = P.reshape(-1, 3)
+    vflat = valid.reshape(-1)
+    idx = np.flatnonzero(vflat)
+    rng = np.random.default_rng(seed)
+    pick = idx if len(idx) <= sample else rng.choice(idx, sample, replace=False)
+    pts = allp[pick]
+    return valid, P, allp, vflat, pts, np.maximum(3 * depth_sigma(pts[:, 2]), 0.004), rng
+
+
 def _fit(pts: np.ndarray):
     c = pts.mean(0)
     _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
@@ -66,8 +84,15 @@ def _fit(pts: np.ndarray):
     return n, -float(n @ c)
 
 
+def _orient(n, d, up):
+    """The plane's normal turned towards ``up``, or (``up`` None) towards the camera (d > 0)."""
+    flip = (n @ up < 0) if up is not None else (d < 0)
+    return (-n, -d) if flip else (n, d)
+
+
 def _ransac(pts, band, up, cos_tilt, iterations, rng):
-    """Best up-facing plane (n, d, inlier count) of points by RANSAC, or None."""
+    """Best plane (n, d, inlier count) of points by RANSAC, or None: up-facing (within the tilt
+    of ``up``), or of any orientation when ``up`` is None (normal towards the camera)."""
     best, best_score = None, -1
     tri = rng.integers(0, len(pts), (iterations, 3))
     for a, b, c in tri:
@@ -75,12 +100,9 @@ def _ransac(pts, band, up, cos_tilt, iterations, rng):
         nn = np.linalg.norm(n)
         if nn < 1e-9:
             continue
-        n /= nn
-        if n @ up < 0:
-            n = -n
-        if n @ up < cos_tilt:
+        n, d = _orient(n / nn, -float(n @ pts[a]) / nn, up)
+        if up is not None and n @ up < cos_tilt:
             continue
-        d = -float(n @ pts[a])
         score = int((np.abs(pts @ n + d) < band).sum())
         if score > best_score:
             best, best_score = (n, d), score
@@ -94,24 +116,19 @@ def _refine(allp, vflat, n, d, up, shape):
         inl = vflat & (dist < np.maximum(3 * depth_sigma(allp[:, 2]), 0.003))
         if inl.sum() < 3:
             return None
-        n2, d2 = _fit(allp[inl])
-        if n2 @ up < 0:
-            n2, d2 = -n2, -d2
-        n, d = n2, d2
+        n, d = _orient(*_fit(allp[inl]), up)
     inl = inl.reshape(shape)
     lab, k = ndimage.label(ndimage.binary_closing(inl, iterations=2))
     if k > 1:
         sizes = ndimage.sum(inl, lab, range(1, k + 1))
         inl = inl & (lab == 1 + int(np.argmax(sizes)))
-        n, d = _fit(allp[inl.reshape(-1)])
-        if n @ up < 0:
-            n, d = -n, -d
+        n, d = _orient(*_fit(allp[inl.reshape(-1)]), up)
     return n, d, inl
 
 
 def estimate_table(
     obs: Observation,
-    up_hint=(0.0, -1.0, 0.0),
+    up_hint=None,
     max_tilt_deg: float = 65.0,
     iterations: int = 400,
     sample: int = 30000,
@@ -125,24 +142,20 @@ def estimate_table(
     the plane's surface) -- not simply the largest plane: a floor can be larger than a table top,
     and the top of a large box near the camera can hold as many points as a half-hidden table.
 
+    With no ``up_hint`` nothing is assumed of the camera's roll or elevation: "up" is first found
+    as the normal of the plane things stand on (:func:`find_up`), then the table is looked for
+    within ``UP_TOLERANCE_DEG`` of it as above.
+
     Args:
       obs: the observation (its mask, if any, limits where the table is looked for).
-      up_hint: approximate "up" in the camera frame; (0, -1, 0) is image-up for a camera that is
-        not rolled by more than ``max_tilt_deg``.
+      up_hint: approximate "up" in the camera frame, e.g. (0, -1, 0), image-up, for a camera
+        that is not rolled by more than ``max_tilt_deg``; None: find it.
       max_tilt_deg: planes whose normal is further than this from ``up_hint`` are not tables.
     """
-    cam = obs.camera
-    valid = obs.valid
-    if valid.sum() < 100:
-        raise InputError("depth", "too few valid pixels to find a support plane")
-    P = cam.backproject(obs.depth)
-    allp = P.reshape(-1, 3)
-    vflat = valid.reshape(-1)
-    idx = np.flatnonzero(vflat)
-    rng = np.random.default_rng(seed)
-    pick = idx if len(idx) <= sample else rng.choice(idx, sample, replace=False)
-    pts = allp[pick]
-    band = np.maximum(3 * depth_sigma(pts[:, 2]), 0.004)
+    if up_hint is None:
+        up = find_up(obs, iterations=iterations, sample=sample, seed=seed)
+        return estimate_table(obs, up, UP_TOLERANCE_DEG, iterations, sample, max_planes, seed)
+    valid, P, allp, vflat, pts, band, rng = _sample_points(obs, sample, seed)
     up = np.asarray(up_hint, float)
     up /= np.linalg.norm(up)
     cos_tilt = math.cos(math.radians(max_tilt_deg))
@@ -162,6 +175,8 @@ def estimate_table(
         n, d, inl = ref
         remaining &= np.abs(pts @ n + d) >= band
         if n @ np.zeros(3) + d <= 0:  # the camera must be above a table
+            continue
+        if n @ up < cos_tilt:  # the refit slid onto another surface (a wall it cuts): not a table
             continue
         if walls is None:  # walls beside the table stand on the floor: they are no support
             walls = wall_mask(P, valid & ~inl, n, 0.4, wall_band=0.0).reshape(-1)
@@ -204,6 +219,67 @@ def estimate_table(
     except Exception:
         hull = np.array([xy.min(0), [xy[:, 0].max(), xy[:, 1].min()], xy.max(0), [xy[:, 0].min(), xy[:, 1].max()]])
     return dataclasses.replace(table, footprint=hull)
+
+
+UP_TOLERANCE_DEG = 20.0  # the table is looked for this close to the "up" that find_up found
+CONTACT_HEIGHT = 0.015  # points this close above a support plane touch it (m)
+
+
+def _standing(P, valid, inl, n, d, walls):
+    """(H, W) bool points standing on the plane (n, d): 1-30 cm above it, over its surface's
+    extent, not on walls (planes perpendicular to it), isolated pixels removed."""
+    allp = P.reshape(-1, 3)
+    h = allp @ n + d
+    x_ax = np.array([1.0, 0, 0]) - n[0] * n
+    if np.linalg.norm(x_ax) < 1e-6:
+        x_ax = np.array([0, 1.0, 0]) - n[1] * n
+    x_ax /= np.linalg.norm(x_ax)
+    y_ax = np.cross(n, x_ax)
+    q = allp[inl.reshape(-1)]
+    u, v = q @ x_ax, q @ y_ax
+    su, sv = allp @ x_ax, allp @ y_ax
+    lo = np.maximum(3 * depth_sigma(allp[:, 2]), 0.004)
+    stand = valid.reshape(-1) & ~walls & (h > lo) & (h < 0.3)
+    stand &= (su >= u.min()) & (su <= u.max()) & (sv >= v.min()) & (sv <= v.max())
+    return ndimage.binary_opening(stand.reshape(valid.shape), structure=np.ones((2, 2))), h.reshape(valid.shape)
+
+
+def find_up(obs: Observation, *, max_planes: int = 5, iterations: int = 400, sample: int = 30000, seed: int = 0) -> np.ndarray:
+    """The camera-frame "up": the normal of the plane that things stand on, with no assumption on
+    the camera's roll or elevation.
+
+    Up to ``max_planes`` planes of any orientation are extracted (normals towards the camera).
+    Each is scored by what stands on it (points 1-30 cm above it, over its surface, walls
+    perpendicular to it removed) and by what touches it: standing points within
+    ``CONTACT_HEIGHT`` of it. Objects rest on a table and touch it; they stand in front of a wall
+    without touching it. Among the planes with at least a quarter of the best support, the one
+    with the most contact points wins; when none has contact (a camera straight above the objects
+    sees only their tops), the one with the most support.
+    """
+    valid, P, allp, vflat, pts, band, rng = _sample_points(obs, sample, seed)
+    remaining = np.ones(len(pts), bool)
+    cands = []
+    for _ in range(max_planes):
+        if remaining.sum() < 50:
+            break
+        found = _ransac(pts[remaining], band[remaining], None, -1.0, iterations, rng)
+        if found is None or found[2] < max(50, 0.03 * len(pts)):
+            break
+        ref = _refine(allp, vflat, found[0], found[1], None, valid.shape)
+        if ref is None:
+            break
+        n, d, inl = ref
+        remaining &= np.abs(pts @ n + d) >= band
+        walls = wall_mask(P, valid & ~inl, n, 0.4, wall_band=0.0).reshape(-1)
+        stand, h = _standing(P, valid, inl, n, d, walls)
+        contact = int((stand & (h < CONTACT_HEIGHT)).sum())
+        cands.append((int(stand.sum()), contact, n))
+    if not cands or max(c[0] for c in cands) == 0:
+        raise InputError("depth", "no support plane found: no plane in view has anything standing on it")
+    top = max(c[0] for c in cands)
+    supported = [c for c in cands if c[0] >= 0.25 * top]
+    best = max(supported, key=lambda c: (c[1], c[0])) if max(c[1] for c in supported) > 0 else max(supported, key=lambda c: c[0])
+    return best[2]
 
 
 def wall_mask(

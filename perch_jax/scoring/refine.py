@@ -155,3 +155,73 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
         return m, counts[-1], jnp.sum(ok0).astype(jnp.int32)
 
     return jax.vmap(one)(poses, centres)
+
+
+def _rotvec(w):
+    """(3, 3) rotation of a rotation vector (Rodrigues)."""
+    th = jnp.sqrt(jnp.sum(w * w) + 1e-24)
+    k = w / th
+    K = jnp.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return jnp.eye(3) + jnp.sin(th) * K + (1 - jnp.cos(th)) * (K @ K)
+
+
+@functools.partial(jax.jit, static_argnames=("iterations", "pad"))
+def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iterations, pad):
+    """Local 6-DoF projective point-to-plane ICP of model surface samples, no rendering needed.
+
+    The motion is a rotation vector (rx, ry, rz) about the model origin and a translation
+    (tx, ty, tz), both in the table frame, solved by damped Gauss-Newton and clamped per axis:
+    |tx|, |ty| <= max_shift, |tz| <= max_lift, |rz| <= max_turn, |rx|, |ry| <= max_tilt. Real frames
+    need the out-of-plane freedom: the objects' contact with the fitted plane is off by up to a
+    centimetre and several degrees (sensor bias and distortion, scanned mesh bottoms), which a
+    pose held exactly on the plane cannot absorb at an outlier threshold of a few millimetres.
+
+    Args:
+      pts_m, nrm_m: (N, 3) float32 model-frame surface samples and their outward normals.
+      poses: (B, 4, 4) float32 camera-from-model of the hypotheses.
+      T_ct: (4, 4) float32 camera-from-table; scene: (H+2p, W+2p, 8) float32 from
+        :func:`observed_table`; intr: (4,) fx, fy, cx, cy; limits: (6,) max_dist (m), max_shift
+        (m), max_lift (m), max_turn (rad), max_tilt (rad), damping; iterations, pad: static.
+    Returns:
+      motion: (B, 6) (rx, ry, rz, tx, ty, tz); matches: (B,) int32 correspondences; facing: (B,)
+      int32 samples facing the camera.
+    """
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    max_dist, max_shift, max_lift, max_turn, max_tilt, damp = (limits[k] for k in range(6))
+    lo = jnp.stack([-max_tilt, -max_tilt, -max_turn, -max_shift, -max_shift, -max_lift])
+    R, t = T_ct[:3, :3], T_ct[:3, 3]
+    Hs, Ws = scene.shape[0] - 2 * pad, scene.shape[1] - 2 * pad
+    flat = scene.reshape(-1, 8)
+    Wp = scene.shape[1]
+
+    def one(P):
+        pc = pts_m @ P[:3, :3].T + P[:3, 3]  # (N, 3) camera frame
+        nc = nrm_m @ P[:3, :3].T
+        ok0 = (jnp.sum(nc * pc, 1) < 0) & (pc[:, 2] > 1e-2)
+        pt = (pc - t) @ R  # table frame
+        o = (P[:3, 3] - t) @ R  # the model origin, table frame
+
+        def step(m, _):
+            Rm = _rotvec(m[:3])
+            q = (pt - o) @ Rm.T + o + m[3:]
+            qc = q @ R.T + t
+            zs = jnp.where(qc[:, 2] > 1e-3, qc[:, 2], 1.0)
+            u = jnp.round(fx * qc[:, 0] / zs + cx).astype(jnp.int32)
+            v = jnp.round(fy * qc[:, 1] / zs + cy).astype(jnp.int32)
+            inb = ok0 & (qc[:, 2] > 1e-3) & (u >= 0) & (u < Ws) & (v >= 0) & (v < Hs)
+            ob = flat[(jnp.clip(v, 0, Hs - 1) + pad) * Wp + jnp.clip(u, 0, Ws - 1) + pad]
+            e = qc - ob[:, :3]
+            close = inb & (ob[:, 6] > 0.5) & (jnp.sum(e * e, 1) < max_dist * max_dist)
+            r = jnp.sum(e * ob[:, 3:6], 1)
+            nt = ob[:, 3:6] @ R  # observed normals, table frame
+            J = jnp.concatenate([jnp.cross(q - o - m[3:], nt), nt], 1)  # (N, 6)
+            wgt = close.astype(jnp.float32)
+            A = (J * wgt[:, None]).T @ J + damp * jnp.eye(6)
+            g = (J * wgt[:, None]).T @ r
+            new = jnp.clip(m - jnp.linalg.solve(A, g), lo, -lo)
+            return new, jnp.sum(close).astype(jnp.int32)
+
+        m, counts = jax.lax.scan(step, jnp.zeros(6, jnp.float32), None, length=iterations)
+        return m, counts[-1], jnp.sum(ok0).astype(jnp.int32)
+
+    return jax.vmap(one)(poses)

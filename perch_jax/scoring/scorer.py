@@ -593,46 +593,78 @@ class Scorer:
         Returns (N, 3) (dx, dy, dyaw) motions, (N,) correspondence counts and (N,) samples facing
         the camera.
         """
-        from perch_jax.geometry.volume import sample_surface
         from perch_jax.scoring.refine import icp_planar_points
 
+        limits = jnp.asarray(np.array([max_dist, max_shift, max_turn, 1e-6], np.float32))
+        centres = np.asarray(centres, np.float32)
+        return self._icp_batches(
+            handle, model_id, poses, camera_from_table, samples, 3,
+            lambda pm, nm, P, pad, T, obs, intr: icp_planar_points(
+                pm, nm, jnp.asarray(P[pad]), jnp.asarray(centres[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD
+            ),
+        )  # fmt: skip
+
+    def refine_local_poses(
+        self,
+        handle: str,
+        model_id: str,
+        poses,
+        camera_from_table,
+        *,
+        max_dist: float,
+        max_shift: float,
+        max_lift: float,
+        max_turn: float,
+        max_tilt: float,
+        iterations: int = 8,
+        samples: int = 400,
+    ):
+        """Batched local 6-DoF ICP of a model's surface samples at many poses (perch_jax.scoring.refine.icp_local_points).
+
+        Returns (N, 6) (rx, ry, rz, tx, ty, tz) table-frame motions about each model origin, (N,)
+        correspondence counts and (N,) samples facing the camera.
+        """
+        from perch_jax.scoring.refine import icp_local_points
+
+        limits = jnp.asarray(np.array([max_dist, max_shift, max_lift, max_turn, max_tilt, 1e-6], np.float32))
+        return self._icp_batches(
+            handle, model_id, poses, camera_from_table, samples, 6,
+            lambda pm, nm, P, pad, T, obs, intr: icp_local_points(pm, nm, jnp.asarray(P[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD),
+        )  # fmt: skip
+
+    def _icp_batches(self, handle, model_id, poses, camera_from_table, samples: int, dof: int, run):
+        """Run an ICP kernel over (N, 4, 4) poses in padded chunks of at most MAX_BATCH (bucketed
+        sizes: few compiled shapes). Returns ((N, dof) motions, (N,) matches, (N,) facing)."""
         with self._lock:
             sc = self.scene(handle)
-            m = self.model(model_id)
-            key = (model_id, samples)
-            if key not in self._samples:
-                pts, face = sample_surface(m.mesh, samples, np.random.default_rng(0))
-                self._samples[key] = (jnp.asarray(pts.astype(np.float32)), jnp.asarray(m.mesh.face_normals[face].astype(np.float32)))
-            pm, nm = self._samples[key]
+            pm, nm = self._surface_samples(model_id, samples)
             intr = jnp.asarray(R.intrinsics_array(sc.camera))
-            limits = jnp.asarray(np.array([max_dist, max_shift, max_turn, 1e-6], np.float32))
             T = jnp.asarray(np.asarray(camera_from_table, np.float32))
             P = np.asarray(poses, np.float32).reshape(-1, 4, 4)
-            centres = np.asarray(centres, np.float32)
             N = len(P)
-            motion = np.zeros((N, 3), np.float32)
+            motion = np.zeros((N, dof), np.float32)
             matches = np.zeros(N, np.int64)
             facing = np.zeros(N, np.int64)
             for s0 in range(0, N, R.MAX_BATCH):
                 idx = np.arange(s0, min(N, s0 + R.MAX_BATCH))
                 nb = R.batch_bucket(len(idx))
                 pad = np.concatenate([idx, np.repeat(idx[:1], nb - len(idx))]) if nb > len(idx) else idx
-                mo, k, f = icp_planar_points(
-                    pm,
-                    nm,
-                    jnp.asarray(P[pad]),
-                    jnp.asarray(centres[pad]),
-                    T,
-                    sc.normals["table"],
-                    intr,
-                    limits,
-                    iterations=iterations,
-                    pad=PAD,
-                )
+                mo, k, f = run(pm, nm, P, pad, T, sc.normals["table"], intr)
                 motion[idx] = np.asarray(mo)[: len(idx)]
                 matches[idx] = np.asarray(k)[: len(idx)]
                 facing[idx] = np.asarray(f)[: len(idx)]
             return motion, matches, facing
+
+    def _surface_samples(self, model_id: str, samples: int):
+        """(N, 3) surface samples and their normals of a model, on the device (memoised)."""
+        from perch_jax.geometry.volume import sample_surface
+
+        key = (model_id, samples)
+        if key not in self._samples:
+            m = self.model(model_id)
+            pts, face = sample_surface(m.mesh, samples, np.random.default_rng(0))
+            self._samples[key] = (jnp.asarray(pts.astype(np.float32)), jnp.asarray(m.mesh.face_normals[face].astype(np.float32)))
+        return self._samples[key]
 
     def evaluate(self, handle: str, placements) -> dict:
         """Full explanation cost of a complete scene (Eq. 3.1): J_o, J_r and their point sets' sizes."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -99,3 +100,29 @@ def test_bop_reader_errors(synth_dir, tmp_path):
     (broken / "test" / "000001" / "scene_gt.json").write_text("{not json")
     with pytest.raises(InputError, match="not valid JSON"):
         B.BopDataset(broken).ground_truth(1, 0)
+
+
+def test_top_down_rolled_realsense_views_with_objects_off_the_plane(tmp_path):
+    """``perch-jax synth --elevation 80-90 --roll 180 --sensor realsense --rest-jitter 8,6``: the
+    written camera looks down within the elevation range, the objects sit off the plane within
+    the jitter, and the table is still found with no hint of "up"."""
+    from perch_jax.cli.main import main
+
+    rc = main(["synth", "--out", str(tmp_path), "--scenes", "1", "--models", "demo", "--seed", "5", "--elevation", "80-90",
+               "--roll", "180", "--sensor", "realsense", "--rest-jitter", "8,6", "--objects", "3"])  # fmt: skip
+    assert rc == 0
+    ds = B.BopDataset(tmp_path)
+    T_ct = ds.table(1, 0)
+    fwd = np.linalg.inv(T_ct)[:3, 2]  # the optical axis in the table frame
+    assert 79.5 <= math.degrees(math.asin(-fwd[2])) <= 90.0
+    lowest = []
+    for g in ds.ground_truth(1, 0):
+        v = ds.load_model(g.obj_id).mesh.vertices
+        T_tm = np.linalg.inv(T_ct) @ g.pose
+        lowest.append((v @ T_tm[:3, :3].T + T_tm[:3, 3])[:, 2].min())
+    assert max(abs(z) for z in lowest) > 0.0005  # off the plane ...
+    assert all(-0.008 - 0.02 <= z <= 0.008 + 1e-6 for z in lowest)  # ... by the lift (tilt adds <= 2 cm below)
+    ang, dist, _ = plane_error(estimate_table(ds.observation(1, 0)), T_ct)
+    assert ang < 1.0 and dist < 0.003
+    for argv, field in [(["--elevation", "50-95"], "elevation"), (["--roll", "200"], "roll"), (["--rest-jitter", "1"], "rest_jitter")]:
+        assert main(["synth", "--out", str(tmp_path / "x"), "--scenes", "1", *argv]) == 2, field

@@ -63,7 +63,7 @@ def test_cperch_finds_every_object(scene, cperch):
     assert min(g.visib_fract for g in gts) < 0.95  # ... in which something is hidden
     ok = _correct(ds, gts, models, cperch)
     assert all(ok.values()), ok
-    assert cperch.status == "solved" and cperch.bound == 2.0
+    assert cperch.status == "solved" and 1.0 <= cperch.bound <= 2.0  # proven within w (its truth: the enumeration test)
     # the reported poses agree between the camera and table frames
     for o in cperch.objects:
         np.testing.assert_allclose(cperch.camera_from_table @ o.pose_table, o.pose, atol=1e-6)
@@ -117,10 +117,21 @@ def test_alpha_sweep_gives_weighted_particles(scene, cperch):
         np.testing.assert_allclose(a.pose, b.pose, atol=1e-9)
     assert res.cost == pytest.approx(cperch.cost)
     assert res.particles
-    assert math.isclose(sum(p["weight"] for p in res.particles), 1.0)
     assert sorted(a for p in res.particles for a in p["alphas"]) == [0.2, 0.5, 1.0]
+    # weights are prior masses (Eq. 4.7, uniform prior on [0.2, 1]), not shares of the list:
+    # 0.2 stands for [0.2, 0.35], 0.5 for [0.35, 0.75], 1.0 for [0.75, 1], over a span of 0.8
+    hand = {0.2: 0.15 / 0.8, 0.5: 0.4 / 0.8, 1.0: 0.25 / 0.8}
     for p in res.particles:
-        assert 0 < p["weight"] <= 1 and len(p["objects"]) <= len(scene[1])
+        assert p["weight"] == pytest.approx(sum(hand[a] for a in p["alphas"]))
+        assert len(p["objects"]) <= len(scene[1])
+
+
+def test_alpha_outside_the_sweep_is_still_the_answer(scene, cperch):
+    """Costs of different alphas do not compare: the answer is cfg.alpha's even when the sweep
+    does not list it (it is searched too), never the cheapest alpha's."""
+    res = _estimate(scene, method="cperch", alpha_sweep=(0.2, 1.0), time_limit=None, w=2.0)
+    assert res.cost == pytest.approx(cperch.cost)
+    assert sorted(a for p in res.particles for a in p["alphas"]) == [0.2, 0.5, 1.0]
 
 
 def test_search_bound_against_exhaustive_tree(scene):
@@ -150,11 +161,87 @@ def test_search_bound_against_exhaustive_tree(scene):
     for w in (1.0, 3.0):
         P.forget()
         cfg.w = w
-        res = search(P, cfg.alpha, None)
+        res, _ = search(P, cfg.alpha, None)
         assert res.goal is not None
         assert res.cost <= w * best + 1e-9
         if w == 1.0:
             assert res.cost == pytest.approx(best)
+
+
+def test_reported_bound_holds_over_the_tree_as_the_search_left_it(scene):
+    """With lazy ICP edges the reported bound is over the tree whose edges cost their refined value
+    where the search evaluated them and their grid-pose value elsewhere (Result.bound): checked by
+    enumerating every goal of that tree, for single searches and the anytime sequence."""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.estimator import search
+    from perch_jax.estimation.problem import set_up
+    from perch_jax.estimation.tree import SceneTree
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts[:2]]
+    for w, budget in ((3.0, None), (1.0, None), (3.0, 400)):
+        cfg = EstimatorConfig(
+            method="cperch", grid_step=0.08, yaw_step_deg=45, time_limit=None, w=w, max_edge_cost=1.1, max_expansions=budget
+        )
+        P = SceneTree(set_up(ds.observation(1, 0), objs, cfg))
+        res, runs = search(P, cfg.alpha, None)
+        assert res.goal is not None and math.isfinite(res.bound)
+        assert P.evaluated  # lazy edges were evaluated, so the two trees differ
+        best, stack = math.inf, [(P.start, 0.0)]
+        while stack:
+            s, g = stack.pop()
+            if P.is_goal(s):
+                best = min(best, g)
+                continue
+            succ = P.successors(s)
+            stack += [(c, g + P.edge_cost(s.key, c.gids[-1])) for c in succ.states]
+        assert res.cost <= res.bound * best + 1e-9, (w, budget, res.cost, res.bound, best)
+        if budget is not None:  # the anytime sequence: w falls, each search no worse than the first
+            ws = [r["w"] for r in runs]
+            assert len(runs) > 1 and ws == sorted(ws, reverse=True) and ws[0] == 3.0
+            assert res.cost <= runs[0]["cost"] + 1e-12
+
+
+def test_replicates_can_all_be_not_found(scene):
+    """States are multisets: two replicates of one model can both take its "not found" placement
+    (a set would merge them, and the tree would have no goal through both)."""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+    from perch_jax.estimation.tree import SceneTree, State
+
+    ds, gts, models = scene
+    m = models[gts[0].obj_id]
+    P = SceneTree(set_up(ds.observation(1, 0), [m, m], EstimatorConfig(grid_step=0.08, yaw_step_deg=45, icp=False)))
+    null = P.null_gid[m.name]
+    one = State((null,))
+    kids = [c for c in P.successors(one).states if c.gids[-1] == null]
+    assert len(kids) == 1 and kids[0] != one and P.is_goal(kids[0])
+
+
+def test_expansion_budget_is_reproducible_and_never_an_error(scene):
+    """max_expansions with no time limit gives the same poses twice; a hypothesis budget far below
+    the grid's size is met by keeping the best-supported hypotheses, not by an error."""
+    a = _estimate(scene, method="cperch", time_limit=None, max_expansions=30)
+    b = _estimate(scene, method="cperch", time_limit=None, max_expansions=30)
+    assert [o.model for o in a.objects] == [o.model for o in b.objects] and a.cost == b.cost
+    for x, y in zip(a.objects, b.objects):
+        np.testing.assert_array_equal(x.pose, y.pose)
+    # each search checks its budget once per round of queues (3 here): it may overshoot by 2
+    assert sum(r["expanded"] for r in a.stats["searches"]) <= 30 + 2 * len(a.stats["searches"])
+    small = _estimate(scene, method="greedy", max_hypotheses=300)
+    assert small.stats["hypotheses"] <= 300 and small.objects
+
+
+def test_within_budget_keeps_the_best_supported():
+    from perch_jax.estimation.hypotheses import _within_budget
+
+    z = np.zeros(6)
+    # model a: resting pose 0 (4 cells) and 1 (2 cells, fewer points: a small footprint); model b: 2 cells
+    a = (np.array([0, 0, 0, 0, 1, 1]), z, z, z, z, np.array([5, 1, 9, 3, 2, 1]))
+    b = (np.zeros(2), z[:2], z[:2], z[:2], z[:2], np.array([4, 8]))
+    keep = _within_budget({"a": a, "b": b}, 4)  # 8 hypotheses, 4 allowed: shares 2, 1 and 1
+    assert keep["a"].tolist() == [0, 2, 4] and keep["b"].tolist() == [1]
+    assert _within_budget({"a": a, "b": b}, 8)["a"].tolist() == list(range(6))
 
 
 def test_memoised_counts_equal_full_rescoring(scene):
@@ -175,7 +262,7 @@ def test_memoised_counts_equal_full_rescoring(scene):
         for reuse in (False, True):
             P.forget()
             P.reuse = reuse
-            runs.append((search(P, cfg.alpha, None), P.batches, P.hypotheses_scored))
+            runs.append((search(P, cfg.alpha, None)[0], P.batches, P.hypotheses_scored))
         (a, full, n_full), (b, memo, n_memo) = runs
         assert a.cost == b.cost and a.path == b.path and a.stats.expanded == b.stats.expanded
         assert n_memo < n_full
@@ -223,6 +310,37 @@ def test_estimate_cli_writes_bop_results(scene, tmp_path, capsys):
     est = read_results(out)
     assert {e.obj_id for e in est} <= {g.obj_id for g in gts} and len(est) >= 2
     assert "hypotheses rendered" in capsys.readouterr().err  # progress on stderr
+    # the table given by hand (the generator's truth) or an up hint: the same objects are found
+    import json
+
+    T = ds.table(1, 0)
+    given = tmp_path / "T.json"
+    given.write_text(json.dumps(T.tolist()))
+    flipped = tmp_path / "flipped.json"  # +z pointing away from the camera
+    flipped.write_text(json.dumps((T @ np.diag([1.0, -1.0, -1.0, 1.0])).tolist()))
+    for extra in (["--camera-from-table", str(given)], ["--up=" + ",".join(str(v) for v in T[:3, 2])]):
+        out2 = tmp_path / "r2.csv"
+        rc = main(
+            [
+                "estimate",
+                "--bop",
+                str(ds.root),
+                "--scene-id",
+                "1",
+                "--im-id",
+                "0",
+                "--obj-ids",
+                ids,
+                "--out",
+                str(out2),
+                "--method",
+                "greedy",
+                *extra,
+            ]
+        )
+        assert rc == 0, extra
+        assert {e.obj_id for e in read_results(out2)} == {e.obj_id for e in est}
+    capsys.readouterr()
     # bad input: clear errors naming the field, exit status 2, no output written
     bad = tmp_path / "bad.csv"
     for argv, field in [
@@ -231,6 +349,11 @@ def test_estimate_cli_writes_bop_results(scene, tmp_path, capsys):
         (["--scene-id", "1", "--im-id", "0", "--obj-ids", "1,x"], "obj_ids"),
         (["--scene-id", "1", "--im-id", "0", "--obj-ids", "99"], "obj"),
         (["--scene-id", "1", "--im-id", "0", "--mask", str(tmp_path / "none.png")], "mask"),
+        (["--scene-id", "1", "--im-id", "0", "--up", "0,-1"], "up"),
+        (["--scene-id", "1", "--im-id", "0", "--up", "0,0,0"], "up"),
+        (["--scene-id", "1", "--im-id", "0", "--camera-from-table", str(tmp_path / "none.json")], "camera_from_table"),
+        (["--scene-id", "1", "--im-id", "0", "--camera-from-table", str(flipped)], "camera_from_table"),
+        (["--scene-id", "1", "--im-id", "0", "--max-expansions", "0"], "max_expansions"),
     ]:
         rc = main(["estimate", "--bop", str(ds.root), *argv, "--out", str(bad)])
         err = capsys.readouterr().err

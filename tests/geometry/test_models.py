@@ -142,9 +142,41 @@ def test_resting_poses_merge_the_facets_of_a_lying_can(demo_paths, cache):
         assert v[:, 2].min() == pytest.approx(0.0, abs=1e-9) and np.allclose(T[:2, 3], 0)
 
 
-def test_box_has_three_resting_poses_and_the_floor_drops_rare_ones(demo_paths, cache):
+def test_box_has_three_resting_poses_and_the_floor_drops_rare_unsteady_ones(demo_paths, cache):
+    # every face of a box is steady (it needs well over 15 degrees to tip): a floor keeps all three
     assert len(load_model(demo_paths["box"], units="m").resting) == 3
-    assert len(load_model(demo_paths["box"], units="m", resting_floor=0.3).resting) < 3
+    assert len(load_model(demo_paths["box"], units="m", resting_floor=0.3).resting) == 3
+    # the mug's rarer poses (on its side, on its handle) tip easily: a high floor drops them
+    assert len(load_model(demo_paths["mug"], units="m", resting_floor=0.3).resting) < len(load_model(demo_paths["mug"], units="m").resting)
+
+
+def test_tipping_angle_of_a_cylinder_hand_computed():
+    """Upright, a cylinder of radius r and height h tips at atan(r cos(pi/n) / (h / 2)) (n-gon base)."""
+    from perch_jax.geometry.resting import tipping_angle
+
+    r, h, n = 0.05, 0.25, 48
+    cyl = trimesh.creation.cylinder(radius=r, height=h, sections=n)
+    T = np.eye(4)
+    T[2, 3] = h / 2  # standing on z = 0
+    assert tipping_angle(cyl, T) == pytest.approx(math.atan2(r * math.cos(math.pi / n), h / 2), rel=1e-6)
+    side = np.eye(4)
+    side[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    side[2, 3] = r
+    assert tipping_angle(cyl, side, contact=1e-6) == 0.0  # on an edge of the 48-gon: a line contact, it rolls
+    # within the default 2 mm contact the vertices two steps either side touch: half-width r sin(4 pi / n)
+    hand = math.atan2(r * math.sin(4 * math.pi / n), r * math.cos(4 * math.pi / n))
+    assert tipping_angle(cyl, side) == pytest.approx(hand, rel=0.05) and tipping_angle(cyl, side) < tipping_angle(cyl, T)
+
+
+def test_the_steadiest_resting_pose_is_kept_whatever_its_drop_probability():
+    """A tall bottle-like cylinder is rarely dropped upright, but people stand it upright: the
+    steadiest pose survives any probability floor."""
+    from perch_jax.geometry.resting import stable_resting_poses
+
+    tall = trimesh.creation.cylinder(radius=0.035, height=0.24, sections=32)
+    rp = stable_resting_poses(tall, floor=0.99)
+    ups = [T[:3, :3].T @ [0, 0, 1.0] for T in rp.transforms]
+    assert any(abs(u[2]) > 0.99 for u in ups), ups
 
 
 def test_explicit_resting_poses(demo_paths, cache):

@@ -58,9 +58,24 @@ def tabletop_frame(rng, *, roll=0.0, wall=True, holes=True, elevation=50.0, dist
     return make_observation(depth, cam), T_ct, (label >= 0) & (label < len(objs))
 
 
-@pytest.mark.parametrize("roll, wall, elevation", [(0, True, 50), (15, True, 35), (-20, False, 65), (8, True, 45)])
+@pytest.mark.parametrize(
+    "roll, wall, elevation",
+    # side views to straight down, any roll, with and without a wall beside the table
+    [
+        (0, True, 50),
+        (15, True, 35),
+        (-20, False, 65),
+        (8, True, 45),
+        (90, True, 30),
+        (180, True, 50),
+        (-135, False, 75),
+        (40, False, 90),
+        (0, True, 15),
+    ],
+)
 def test_plane_is_recovered_within_1_degree_and_3_mm(roll, wall, elevation):
-    rng = np.random.default_rng(int(elevation + roll))
+    """With no hint of "up": the table is found whatever the camera's roll and elevation."""
+    rng = np.random.default_rng(int(elevation + roll) % 1000)
     obs, T_ct, _ = tabletop_frame(rng, roll=roll, wall=wall, elevation=elevation)
     t = estimate_table(obs)
     ang, dist, _ = plane_error(t, T_ct)
@@ -69,6 +84,20 @@ def test_plane_is_recovered_within_1_degree_and_3_mm(roll, wall, elevation):
     R = t.camera_from_table[:3, :3]
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0
     assert t.height(np.zeros(3)) > 0
+
+
+def test_up_hint_keeps_the_search_near_it():
+    """A given "up" restricts the planes considered: the wall of a frame is never its table, and a
+    hint that points away from every plane in view is refused clearly."""
+    rng = np.random.default_rng(7)
+    obs, T_ct, _ = tabletop_frame(rng, roll=10, wall=True, elevation=40)
+    true_up = T_ct[:3, 2]
+    ang, dist, _ = plane_error(estimate_table(obs, up_hint=true_up, max_tilt_deg=20), T_ct)
+    assert ang < 1.0 and dist < 0.003
+    sideways = np.cross(true_up, [1.0, 0, 0])
+    sideways = np.cross(sideways, true_up)  # horizontal, perpendicular to the normal
+    with pytest.raises(InputError, match="no support plane"):
+        estimate_table(obs, up_hint=sideways / np.linalg.norm(sideways), max_tilt_deg=10)
 
 
 def test_preprocessing_keeps_the_objects_and_drops_table_wall_floor():

@@ -163,3 +163,38 @@ def test_bench_quick_json_smoke(tmp_path):
     ):
         assert k in r
     assert r["hypotheses_per_s"] > 0 and r["resolution"] == "160x120"
+
+
+def test_local_icp_recovers_a_pose_off_the_plane(demo_models, camera):
+    """The set-up's 6-DoF ICP takes a hypothesis held on the plane to an object that is lifted by
+    8 mm and tilted by 4 degrees (as real objects are against a fitted plane), against the
+    rendered truth; the planar ICP cannot move it off the plane."""
+    from scipy.spatial.transform import Rotation
+
+    m = demo_models["box"]
+    T_ct = look_at_table(0.7, 55.0)
+    on_plane = camera_poses(T_ct, m.resting.transforms, 0, 0.0, 0.0, 0.3)[0]
+    tilt = np.eye(4)
+    tilt[:3, :3] = Rotation.from_rotvec([np.radians(4.0), 0, 0]).as_matrix()
+    lift = np.eye(4)
+    lift[2, 3] = 0.008
+    T_tm = np.linalg.inv(T_ct) @ on_plane
+    origin = np.eye(4)
+    origin[:3, 3] = T_tm[:3, 3]
+    truth_t = lift @ origin @ tilt @ np.linalg.inv(origin) @ T_tm  # tilted about the model origin, lifted
+    depth = R.render_full(m.render.meshlets, (T_ct @ truth_t)[None], camera)[0]
+    s = Scorer()
+    s.add_model(m)
+    h = s.add_scene(make_observation(depth, camera))
+    start = camera_poses(T_ct, m.resting.transforms, 0, 0.006, -0.004, 0.3 + np.radians(5))[0]
+    motion, matches, _ = s.refine_local_poses(
+        h, "box", start[None], T_ct, max_dist=0.02, max_shift=0.02, max_lift=0.02, max_turn=0.2, max_tilt=0.2, iterations=25
+    )
+    assert matches[0] > 50
+    T0 = np.linalg.inv(T_ct) @ start
+    got = T0.copy()
+    got[:3, :3] = Rotation.from_rotvec(motion[0, :3]).as_matrix() @ T0[:3, :3]
+    got[:3, 3] = T0[:3, 3] + motion[0, 3:]
+    assert np.abs(got[:3, 3] - truth_t[:3, 3]).max() < 0.003, (got[:3, 3], truth_t[:3, 3])  # 8 mm lift, 6 mm shift
+    ang = np.degrees(Rotation.from_matrix(got[:3, :3] @ truth_t[:3, :3].T).magnitude())
+    assert ang < 1.0, ang
