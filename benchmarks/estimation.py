@@ -50,7 +50,7 @@ def main():
     p.add_argument("--w", type=float, default=2.0)
     p.add_argument("--alpha", type=float, default=0.5)
     p.add_argument("--scenes", type=int, default=None, help="only the first N scenes")
-    p.add_argument("--config", default="{}", help='JSON of further EstimatorConfig fields, e.g. \'{"max_lift": 0}\'')
+    p.add_argument("--config", default="{}", help="JSON of further EstimatorConfig fields, e.g. '{\"max_lift\": 0}'")
     p.add_argument("--out", required=True, help="results CSV ({method} is replaced by the method)")
     p.add_argument("--json", help="also write the eval summary here ({method} likewise)")
     p.add_argument("--warmup", help="first estimate every image of this other dataset, untimed (see above)")

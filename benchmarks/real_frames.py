@@ -115,7 +115,7 @@ def main() -> int:
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--method", default="cperch")
     p.add_argument("--json")
-    p.add_argument("--config", default="{}", help='JSON of EstimatorConfig fields, e.g. \'{"max_lift": 0.015}\'')
+    p.add_argument("--config", default="{}", help="JSON of EstimatorConfig fields, e.g. '{\"max_lift\": 0.015}'")
     a = p.parse_args()
     root = pathlib.Path(a.real)
     if not root.is_dir():

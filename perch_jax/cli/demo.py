@@ -45,7 +45,9 @@ def run(args) -> int:
     ids = [g.obj_id for g in gts]
     cfg = EstimatorConfig(method="cperch", time_limit=args.time_limit)
     res, ests, dt = estimate_image(ds, 1, 0, ids, cfg, progress=say)
-    print(f"C-PERCH: {res.status}, cost {res.cost:.3f} (proven within {res.bound:g}x of the cheapest scene of the searched tree), {dt:.1f} s")
+    print(
+        f"C-PERCH: {res.status}, cost {res.cost:.3f} (proven within {res.bound:g}x of the cheapest scene of the searched tree), {dt:.1f} s"
+    )
     raw = json.loads((data / "models" / "models_info.json").read_text())
     names = {oid: ds.load_model(oid).name for oid in set(ids)}
     label = {oid: raw.get(str(oid), {}).get("name", names[oid]) for oid in set(ids)}
