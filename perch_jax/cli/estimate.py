@@ -19,7 +19,8 @@ def add_parser(sub) -> None:
     x.add_argument("--obj-ids", help="comma-separated object ids (repeat an id for replicates); default: the ground truth's")
     x.add_argument("--mask", help="PNG: non-zero pixels form the workspace")
     x.add_argument(
-        "--up", help="X,Y,Z: roughly where 'up' is in the camera frame, e.g. 0,-1,0 for image-up (default: found from the frame)"
+        "--up",
+        help="X,Y,Z: roughly where 'up' is in the camera frame, e.g. 0,-1,0 for image-up, --up=-X,.. when it starts with a minus (default: found from the frame)",
     )
     x.add_argument("--camera-from-table", help="JSON file: the 4x4 camera-from-table transform (m, +z up); skips table finding")
     x.add_argument("--clutter", type=float, help="C-PERCH clutter penalty alpha (implies --method cperch for perch)")
