@@ -16,9 +16,11 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
 
 from perch_jax.errors import InputError
 from perch_jax.estimation.footprints import hulls as footprint_hulls
@@ -70,7 +72,19 @@ def yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> fl
     return period if float(np.percentile(d, 95)) <= tol else 2 * math.pi
 
 
-def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: float):
+class Grid(NamedTuple):
+    """A model's grid hypotheses, (N,) each: resting pose index, x, y, yaw; (N, V, 2) footprints;
+    and support, how many observed points their footprint disc holds."""
+
+    rest: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    hulls: np.ndarray
+    support: np.ndarray
+
+
+def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: float) -> Grid:
     """(rest, x, y, yaw, hulls, support) of the model's grid hypotheses: cells whose footprint disc
     holds observed points; support is how many it holds."""
     rests, X, Y, A, hulls, support = [], [], [], [], [], []
@@ -91,7 +105,7 @@ def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: fl
             hulls.append(H[iy][None] + c[:, None, :])
             support.append(held[near])
     rests, X, Y, A, support = (np.concatenate(v) if v else np.zeros(0) for v in (rests, X, Y, A, support))
-    return rests, X, Y, A, (np.concatenate(hulls) if hulls else np.zeros((0, 0, 2))), support
+    return Grid(rests, X, Y, A, (np.concatenate(hulls) if hulls else np.zeros((0, 0, 2))), support)
 
 
 def _within_budget(grids: dict, budget: int) -> dict:
@@ -100,18 +114,18 @@ def _within_budget(grids: dict, budget: int) -> dict:
     (model, resting pose) in proportion to its grid size, and the ranking is within it: a
     resting pose with a small footprint (a drill upright) holds fewer points than one lying down
     and must not lose all its cells to it. Returns model name -> indices kept (increasing)."""
-    total = sum(len(g[1]) for g in grids.values())
+    total = sum(len(g.x) for g in grids.values())
     keep = {}
     for name, g in grids.items():
-        n = len(g[1])
+        n = len(g.x)
         if total <= budget:
             keep[name] = np.arange(n)
             continue
         parts = []
-        for r in np.unique(g[0]):
-            idx = np.flatnonzero(g[0] == r)
+        for r in np.unique(g.rest):
+            idx = np.flatnonzero(g.rest == r)
             share = max(1, int(budget * len(idx) / total))
-            parts.append(idx[np.argsort(-g[5][idx], kind="stable")[:share]])
+            parts.append(idx[np.argsort(-g.support[idx], kind="stable")[:share]])
         keep[name] = np.sort(np.concatenate(parts))
     return keep
 
@@ -158,8 +172,6 @@ def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
         max_turn=math.radians(cfg.yaw_step_deg) / 4, max_tilt=math.radians(cfg.max_tilt_deg), iterations=cfg.icp_iterations,
     )  # fmt: skip
     motion = np.where((matches >= 10)[:, None], motion, 0.0).astype(np.float64)
-    from scipy.spatial.transform import Rotation
-
     out = Tt.copy()
     out[:, :3, :3] = Rotation.from_rotvec(motion[:, :3]).as_matrix() @ Tt[:, :3, :3]
     out[:, :3, 3] = Tt[:, :3, 3] + motion[:, 3:]
@@ -186,9 +198,9 @@ def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.nda
     cand, gid_of, total = {}, [], 0
     grids = {name: _grid(m, cells, tree, cfg.yaw_step_deg) for name, m in models.items()}
     for name, g in grids.items():
-        if len(g[1]) == 0:
+        if len(g.x) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
-    n_grid = sum(len(g[1]) for g in grids.values())
+    n_grid = sum(len(g.x) for g in grids.values())
     keep = _within_budget(grids, cfg.max_hypotheses)
     if n_grid > cfg.max_hypotheses:
         say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported per model")
@@ -201,12 +213,13 @@ def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.nda
         Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)
         if cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
             Tt, X, Y, A, hulls = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls)
-        cid = scorer.add_candidates(scene, name, T_ct @ Tt)
+        Tc = T_ct @ Tt
+        cid = scorer.add_candidates(scene, name, Tc)
         base = len(gid_of)
         gid_of += [(name, i) for i in range(len(X))]
         hc = hulls.mean(1)
         cand[name] = {
-            "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": T_ct @ Tt,
+            "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": Tc,
             "hulls": hulls, "hull_centre": hc, "hull_radius": np.linalg.norm(hulls - hc[:, None], axis=-1).max(1),
             "base": base, "n": len(X),
         }  # fmt: skip

@@ -181,15 +181,7 @@ def estimate_table(
         if walls is None:  # walls beside the table stand on the floor: they are no support
             walls = wall_mask(P, valid & ~inl, n, 0.4, wall_band=0.0).reshape(-1)
         # support: points standing on it, over its surface (x-y within its inliers' bounding box)
-        h = allp @ n + d
-        stand = vflat & ~walls & (h > 0.01) & (h < 0.3)
-        x_ax = np.array([1.0, 0, 0]) - n[0] * n
-        x_ax /= max(np.linalg.norm(x_ax), 1e-9)
-        y_ax = np.cross(n, x_ax)
-        q = allp[inl.reshape(-1)]
-        u, v = q @ x_ax, q @ y_ax
-        su, sv = allp @ x_ax, allp @ y_ax
-        stand &= (su >= u.min()) & (su <= u.max()) & (sv >= v.min()) & (sv <= v.max())
+        stand, _ = _standing(P, valid, inl, n, d, walls, lo=0.01, opening=False)
         candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl))
     if not candidates:
         raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
@@ -202,11 +194,7 @@ def estimate_table(
     q = allp[inl.reshape(-1)]
     rms = float(np.sqrt(np.mean((q @ n + d) ** 2)))
     # Table frame: z = n; x = camera x projected on the plane; origin below the inliers' centroid.
-    x = np.array([1.0, 0, 0]) - n[0] * n
-    if np.linalg.norm(x) < 1e-6:
-        x = np.array([0, 1.0, 0]) - n[1] * n
-    x /= np.linalg.norm(x)
-    y = np.cross(n, x)
+    x, y = _plane_axes(n)
     c = q.mean(0)
     origin = c - (c @ n + d) * n
     T = np.eye(4)
@@ -225,23 +213,32 @@ UP_TOLERANCE_DEG = 20.0  # the table is looked for this close to the "up" that f
 CONTACT_HEIGHT = 0.015  # points this close above a support plane touch it (m)
 
 
-def _standing(P, valid, inl, n, d, walls):
-    """(H, W) bool points standing on the plane (n, d): 1-30 cm above it, over its surface's
-    extent, not on walls (planes perpendicular to it), isolated pixels removed."""
+def _plane_axes(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """In-plane unit axes (x, y) of a plane with unit normal n: x is the camera's x projected on
+    the plane (its y when the normal is along x), y = n x x."""
+    x = np.array([1.0, 0, 0]) - n[0] * n
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([0, 1.0, 0]) - n[1] * n
+    x /= np.linalg.norm(x)
+    return x, np.cross(n, x)
+
+
+def _standing(P, valid, inl, n, d, walls, lo=None, opening: bool = True):
+    """(H, W) bool points standing on the plane (n, d), and (H, W) heights above it: ``lo`` (m;
+    default 3 sigma of the depth noise, >= 4 mm) to 30 cm above it, over its surface's extent
+    (the x-y bounding box of its inliers), not on ``walls``; isolated pixels removed if
+    ``opening``."""
     allp = P.reshape(-1, 3)
     h = allp @ n + d
-    x_ax = np.array([1.0, 0, 0]) - n[0] * n
-    if np.linalg.norm(x_ax) < 1e-6:
-        x_ax = np.array([0, 1.0, 0]) - n[1] * n
-    x_ax /= np.linalg.norm(x_ax)
-    y_ax = np.cross(n, x_ax)
+    x_ax, y_ax = _plane_axes(n)
     q = allp[inl.reshape(-1)]
     u, v = q @ x_ax, q @ y_ax
     su, sv = allp @ x_ax, allp @ y_ax
-    lo = np.maximum(3 * depth_sigma(allp[:, 2]), 0.004)
+    lo = np.maximum(3 * depth_sigma(allp[:, 2]), 0.004) if lo is None else lo
     stand = valid.reshape(-1) & ~walls & (h > lo) & (h < 0.3)
     stand &= (su >= u.min()) & (su <= u.max()) & (sv >= v.min()) & (sv <= v.max())
-    return ndimage.binary_opening(stand.reshape(valid.shape), structure=np.ones((2, 2))), h.reshape(valid.shape)
+    stand = stand.reshape(valid.shape)
+    return (ndimage.binary_opening(stand, structure=np.ones((2, 2))) if opening else stand), h.reshape(valid.shape)
 
 
 def find_up(obs: Observation, *, max_planes: int = 5, iterations: int = 400, sample: int = 30000, seed: int = 0) -> np.ndarray:

@@ -233,12 +233,12 @@ def test_expansion_budget_is_reproducible_and_never_an_error(scene):
 
 
 def test_within_budget_keeps_the_best_supported():
-    from perch_jax.estimation.hypotheses import _within_budget
+    from perch_jax.estimation.hypotheses import Grid, _within_budget
 
     z = np.zeros(6)
     # model a: resting pose 0 (4 cells) and 1 (2 cells, fewer points: a small footprint); model b: 2 cells
-    a = (np.array([0, 0, 0, 0, 1, 1]), z, z, z, z, np.array([5, 1, 9, 3, 2, 1]))
-    b = (np.zeros(2), z[:2], z[:2], z[:2], z[:2], np.array([4, 8]))
+    a = Grid(np.array([0, 0, 0, 0, 1, 1]), z, z, z, z, np.array([5, 1, 9, 3, 2, 1]))
+    b = Grid(np.zeros(2), z[:2], z[:2], z[:2], z[:2], np.array([4, 8]))
     keep = _within_budget({"a": a, "b": b}, 4)  # 8 hypotheses, 4 allowed: shares 2, 1 and 1
     assert keep["a"].tolist() == [0, 2, 4] and keep["b"].tolist() == [1]
     assert _within_budget({"a": a, "b": b}, 8)["a"].tolist() == list(range(6))
