@@ -54,11 +54,20 @@ class EstimatorConfig:
     "d2p", search in C-PERCH mode; max_edge_cost: successors dearer than this (at their grid pose,
     before refinement) are dropped; null_cost: the cost of declaring an object not found (with
     normalised costs, 1.0 is the cost of an object placed where nothing was observed);
+    min_visible: a placement must show at least this fraction of its drawn pixels unhidden (not
+    behind placed objects or observed clutter), so that no hidden guess is cheaper than "not
+    found"; occlusion_tolerance: the fraction of its visible pixels by which a successor may hide
+    the scene before it (monotone order);
     min_support: a hypothesis is kept when at least this fraction of its camera-facing surface
     samples found an observed surface point within half a grid step after refinement;
     max_lift, max_tilt_deg: how far set-up ICP may move a hypothesis off the plane (m) and tilt it
     (degrees); both 0: planar ICP (x, y, yaw) only. Defaults chosen on the real frames, where
     objects sit up to 17 mm and ~10 degrees off the fitted plane (BENCHMARKS.md, real frames).
+    root_keep: per model, how many hypotheses survive the root score (hypotheses.best_at_root:
+    the cheapest alone, and as many best-fitting on their unhidden part); None keeps all.
+    scoring_width: the width of the image hypotheses are generated and culled at;
+    search_width: the width the search scores at (the root cull's survivors are rendered again
+    there); None: scoring_width.
     """
 
     method: str = "cperch"
@@ -88,6 +97,8 @@ class EstimatorConfig:
     min_support: float = 0.05
     max_lift: float = 0.02
     max_tilt_deg: float = 10.0
+    root_keep: int | None = 300
+    search_width: int | None = None
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -104,6 +115,12 @@ class EstimatorConfig:
             raise InputError("time_limit", "must be positive")
         if self.max_expansions is not None and not (isinstance(self.max_expansions, int) and self.max_expansions >= 1):
             raise InputError("max_expansions", f"must be a whole number >= 1, got {self.max_expansions!r}")
+        if self.root_keep is not None and not (isinstance(self.root_keep, int) and self.root_keep >= 1):
+            raise InputError("root_keep", f"must be a whole number >= 1 or None, got {self.root_keep!r}")
+        for f in ("scoring_width", "search_width"):
+            v = getattr(self, f)
+            if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):
+                raise InputError(f, f"must be a whole number of pixels between 16 and 4096, got {v!r}")
         if self.method == "d2p" and not self.detections:
             raise InputError("detections", "D2P needs detections (label, box, confidence)")
 

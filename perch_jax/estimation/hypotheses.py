@@ -4,8 +4,10 @@ For every model, every resting pose x a grid of (x, y) cells near the observed p
 (fewer for symmetric objects). With ``icp`` every grid hypothesis is refined against the
 observation in one batch (the scorer's planar ICP), those that found no observed surface to lock
 onto are dropped, and of each group that converged to the same place the best-supported one is
-kept. The survivors are rendered once, as a scorer candidate set per model; the scene tree then
-composes those memoised renders with each parent's depth.
+kept. The survivors are rendered once, as a scorer candidate set per model, and scored alone
+against the frame (the root's successors): per model the ``root_keep`` cheapest and the
+``root_keep`` best-fitting on their unhidden part stay (:func:`best_at_root`). The scene tree
+then composes those memoised renders with each parent's depth.
 
 Every hypothesis has a global id (gid); each model also gets one "not found" placement, so the
 search can always complete a scene.
@@ -27,6 +29,14 @@ from perch_jax.estimation.footprints import hulls as footprint_hulls
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.geometry.volume import sample_surface
 from perch_jax.scene.table import table_poses
+from perch_jax.scoring.requests import edge_cost
+
+# The local 6-DoF ICP starts from the planar-refined poses and corrects them a little: fewer
+# iterations and samples than the planar ICP. Measured on the LM-O real frame (49,585
+# hypotheses, warm): 28.7 s at 15 iterations x 400 samples, 5.7 s at 6 x 200, with the same
+# objects found on the real frames (BENCHMARKS.md, real frames).
+LIFT_ITERATIONS = 6
+LIFT_SAMPLES = 200
 
 
 @dataclasses.dataclass
@@ -169,7 +179,7 @@ def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
     yaw, hulls) moved by it; a hypothesis with under 10 correspondences stays where it was."""
     motion, matches, _ = scorer.refine_local_poses(
         scene, name, T_ct @ Tt, T_ct, max_dist=cfg.grid_step / 4, max_shift=cfg.grid_step / 4, max_lift=cfg.max_lift,
-        max_turn=math.radians(cfg.yaw_step_deg) / 4, max_tilt=math.radians(cfg.max_tilt_deg), iterations=cfg.icp_iterations,
+        max_turn=math.radians(cfg.yaw_step_deg) / 4, max_tilt=math.radians(cfg.max_tilt_deg), iterations=LIFT_ITERATIONS, samples=LIFT_SAMPLES,
     )  # fmt: skip
     motion = np.where((matches >= 10)[:, None], motion, 0.0).astype(np.float64)
     out = Tt.copy()
@@ -179,7 +189,28 @@ def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
     return out, X + dx, Y + dy, A + dth, _move_hulls(hulls, X, Y, dx, dy, dth)
 
 
-def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.ndarray, cloud_xy: np.ndarray, say, t0: float) -> Hypotheses:
+def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
+    """(M,) increasing indices of the hypotheses of a candidate set that survive the root score.
+
+    Each hypothesis is scored alone against the frame (the root's successors, C-PERCH counts).
+    Kept: the ``root_keep`` cheapest by C-PERCH cost (normalised as configured), and the
+    ``root_keep`` that fit best on their unhidden part (the cost without the clutter term); only
+    hypotheses the tree would keep as successors compete (unhidden pixels at least
+    ``min_visible`` of the drawn ones, and 8): an occluded object's true pose pays the clutter term
+    at the root, where its occluder is not yet placed, and would otherwise be ranked low.
+    """
+    k = scorer.score_candidates(cid, (), clutter=True).counts
+    seen = k["n_r"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])  # as the tree's successors must be
+    cost = np.where(seen, edge_cost(k, alpha=cfg.alpha, normalize=cfg.normalize), np.inf)
+    fit = np.where(seen, edge_cost(k, normalize=cfg.normalize), np.inf)
+    n = cfg.root_keep
+    keep = np.union1d(np.argsort(cost, kind="stable")[:n], np.argsort(fit, kind="stable")[:n])
+    return keep
+
+
+def build_hypotheses(
+    scorer, scene: str, models: dict, cfg, region, T_ct: np.ndarray, cloud_xy: np.ndarray, say, t0: float, search_scene: str | None = None
+) -> Hypotheses:
     """Generate, refine and render every model's hypotheses (see the module docstring).
 
     Args:
@@ -188,6 +219,8 @@ def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.nda
       cfg: the EstimatorConfig; region: table-frame (x_min, x_max, y_min, y_max) search region.
       T_ct: (4, 4) camera-from-table; cloud_xy: (P, 2) table-frame x-y of the observed object points.
       say, t0: progress callback and the estimate's start time (for its messages).
+      search_scene: the same frame at the search's scoring resolution, if it differs from
+        ``scene``'s: the root cull's survivors are rendered again there.
     """
     x0, x1, y0, y1 = region
     xs = np.arange(x0, x1 + 1e-9, cfg.grid_step)
@@ -215,6 +248,14 @@ def build_hypotheses(scorer, scene: int, models: dict, cfg, region, T_ct: np.nda
             Tt, X, Y, A, hulls = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls)
         Tc = T_ct @ Tt
         cid = scorer.add_candidates(scene, name, Tc)
+        if cfg.root_keep is not None and len(X) > cfg.root_keep:
+            kept = best_at_root(scorer, cid, cfg)
+            cid_all, cid = cid, scorer.subset_candidates(cid, kept)
+            scorer.drop_candidates(cid_all)
+            rests, X, Y, A, hulls, Tt, Tc = (v[kept] for v in (rests, X, Y, A, hulls, Tt, Tc))
+        if search_scene is not None:  # the survivors, rendered again at the search's resolution
+            cid_coarse, cid = cid, scorer.add_candidates(search_scene, name, Tc)
+            scorer.drop_candidates(cid_coarse)
         base = len(gid_of)
         gid_of += [(name, i) for i in range(len(X))]
         hc = hulls.mean(1)

@@ -132,9 +132,19 @@ def set_up(
         scorer.add_model(m)
     scene = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.scoring_width)
     sc = scorer.scene(scene)
+    fine = None
+    if config.search_width is not None:
+        fine = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.search_width)
+        if scorer.scene(fine).depth.shape == sc.depth.shape:
+            scorer.drop_scene(fine)
+            fine = None
     pts = sc.camera.backproject(sc.depth)[sc.depth > 0]
     cloud = ObservedCloud(to_table(T_tc, pts))
-    hyp = build_hypotheses(scorer, scene, unique, config, pre.region, T_ct, cloud.points[:, :2], say, t0)
+    hyp = build_hypotheses(scorer, scene, unique, config, pre.region, T_ct, cloud.points[:, :2], say, t0, search_scene=fine)
+    if fine is not None:  # the search scores at the finer resolution
+        scorer.drop_scene(scene)
+        scene, sc = fine, scorer.scene(fine)
+        cloud = ObservedCloud(to_table(T_tc, sc.camera.backproject(sc.depth)[sc.depth > 0]))
     counts = Counter(m.name for m in models)
     return Problem(
         config, say, t0, models, counts, unique, len(models), pre, T_ct, T_tc, scorer, scene, sc.camera, sc.n_observed, cloud, hyp

@@ -5,7 +5,9 @@ object that does not occlude the scene so far (R_{i-1} subset of R_i, Eq. 3.4). 
 come as one batch per expanded state: the memoised renders are composed with the parent by min
 and scored (Eq. 3.5; C-PERCH Eq. 4.2 with clutter), normalised (Sec. 4.5.3). Successors whose
 footprint collides with a placed object, or that would be hidden entirely behind placed objects,
-are pruned. Costs are lazy (Sec. 4.5.2): a successor carries the cost of its grid pose; when it is
+are pruned, and so are those that show less than ``min_visible`` of themselves unhidden (a
+placement almost entirely behind observed surfaces explains nothing: its object is "not found"
+instead, never a cheap hidden guess). Costs are lazy (Sec. 4.5.2): a successor carries the cost of its grid pose; when it is
 about to be expanded, its new object is refined by local ICP of its visible part (matches within
 half the grid step, Sec. 3.6.2), re-rendered and re-scored, and the better of the two poses is
 kept. Counts of earlier expansions are reused where they cannot have changed
@@ -199,7 +201,10 @@ class SceneTree:
                 rr = memo.scatter(res.residual, idx, c["n"]) if residual else None
             cost = self.edge_costs(k, rr)
             keep = ~coll
-            keep &= k["n_visible"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
+            # an object must be seen to be placed: its unhidden pixels (|dR \ dC|) at least
+            # min_visible of its drawn ones (and 8), else a placement hidden behind observed
+            # surfaces would cost at most alpha, less than "not found"
+            keep &= k["n_r"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
             keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
             keep &= cost - (self.residual_part(rr) if residual else 0) <= cfg.max_edge_cost
             batch.counts[name], batch.cost[name], batch.residual[name], batch.colliding[name] = k, cost, rr, coll

@@ -244,6 +244,95 @@ def test_within_budget_keeps_the_best_supported():
     assert _within_budget({"a": a, "b": b}, 8)["a"].tolist() == list(range(6))
 
 
+def _nearest(cand, model, gt_pose, diameter):
+    """Index of the hypothesis nearest to gt_pose (ADD-S over model points) and its ADD-S / diameter."""
+    pts = model_points(model)[::7]
+    d = [M.adds(pts, P, gt_pose) for P in cand["camera"]]
+    j = int(np.argmin(d))
+    return j, d[j] / diameter
+
+
+def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene):
+    """With the default ``root_keep`` each model keeps at most 2 x root_keep hypotheses, all of
+    them hypotheses of the uncut set, and for each ground-truth object (the partly hidden ones
+    included) one within ADD-S 0.1 d survives. (Here the only right hypotheses of the most hidden
+    object rank about 200th alone, cost 1.4 at the grid pose: the search's lazy ICP makes them
+    good; a root_keep of 15 loses them.)"""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    info = ds.models_info()
+    full = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None))
+    cut = set_up(ds.observation(1, 0), objs, EstimatorConfig())
+    k = EstimatorConfig().root_keep
+    assert sum(c["n"] for c in full.hyp.cand.values()) > 3 * 2 * k  # the cut is not vacuous
+    for g in gts:
+        name = models[g.obj_id].name
+        a, b = full.hyp.cand[name], cut.hyp.cand[name]
+        assert b["n"] <= min(a["n"], 2 * k) and (b["n"] < a["n"] or a["n"] <= k)
+        same = np.abs(b["camera"][:, None] - a["camera"][None]).max(axis=(2, 3)) < 1e-9  # (kept, all)
+        assert same.any(1).all()
+        _, err = _nearest(a, models[g.obj_id], g.pose, info[g.obj_id].diameter)
+        _, err_kept = _nearest(b, models[g.obj_id], g.pose, info[g.obj_id].diameter)
+        assert err < 0.1 and err_kept < 0.1, (name, err, err_kept)  # a right hypothesis exists, and one survives the cut
+
+
+def test_search_width_scores_the_survivors_at_the_finer_resolution(scene):
+    """With ``search_width`` the search's scene is the finer one, and the survivors' renders there
+    count what fresh renders at that resolution do."""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+    from perch_jax.scoring.scorer import ScoreRequest
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    p = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=10, search_width=320))
+    assert p.cam.width == 320 and p.scorer.scoring_camera(p.scene).width == 320
+    for name, c in p.hyp.cand.items():
+        got = p.scorer.score_candidates(c["cid"], (), clutter=True).counts
+        ref = p.scorer.score(ScoreRequest(p.scene, name, c["camera"], clutter=True)).counts
+        for k in got:
+            assert np.array_equal(got[k], ref[k]), (name, k)
+    with pytest.raises(InputError, match="search_width"):
+        set_up(ds.observation(1, 0), objs, EstimatorConfig(search_width=7))
+
+
+def test_no_successor_is_a_hidden_guess(scene, demo_models, camera):
+    """Placements that show under ``min_visible`` of themselves unhidden are not successors (their
+    object is "not found" instead). Why it matters: behind an observed wall, a placement hidden
+    entirely costs alpha (0.5) under the normalised C-PERCH cost, less than "not found" (1.0)."""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+    from perch_jax.estimation.tree import SceneTree
+    from perch_jax.scene.observation import make_observation
+    from perch_jax.scene.table import camera_poses, look_at_table
+    from perch_jax.scoring.scorer import Scorer, ScoreRequest, edge_cost
+
+    cfg = EstimatorConfig(root_keep=None)
+    s = Scorer()
+    s.add_model(demo_models["bowl"])
+    wall = s.add_scene(make_observation(np.full((camera.height, camera.width), 0.5), camera))
+    behind = camera_poses(look_at_table(0.8, 50.0), demo_models["bowl"].resting.transforms, 0, 0.0, 0.0, 0.0)
+    k = s.score(ScoreRequest(wall, "bowl", behind, clutter=True)).counts
+    assert k["n_visible"][0] > 100 and k["n_r"][0] == 0
+    hidden = edge_cost(k, alpha=cfg.alpha, normalize=True)[0]
+    assert hidden == pytest.approx(cfg.alpha) and hidden < cfg.null_cost
+
+    ds, gts, models = scene
+    tree = SceneTree(set_up(ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg))
+    kept = {ch.gids[-1] for ch in tree.successors(tree.start).states}
+    unseen = 0
+    for name, c in tree.cand.items():
+        k = tree.batches[()].counts[name]
+        seen = k["n_r"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
+        for i in np.flatnonzero(~seen):
+            assert c["base"] + i not in kept
+            unseen += bool(k["n_visible"][i] >= 8)
+    assert unseen > 0  # mostly hidden candidates exist here (the old rule, on n_visible, kept them)
+    assert all(tree.null_gid[n] in kept for n in tree.cand)  # "not found" stays open for every model
+
 def test_memoised_counts_equal_full_rescoring(scene):
     """Reusing a parent's counts where the new object cannot have changed them (SceneTree.reuse) gives
     exactly the counts of scoring every successor against the composed parent depth, in fewer

@@ -198,3 +198,25 @@ def test_local_icp_recovers_a_pose_off_the_plane(demo_models, camera):
     assert np.abs(got[:3, 3] - truth_t[:3, 3]).max() < 0.003, (got[:3, 3], truth_t[:3, 3])  # 8 mm lift, 6 mm shift
     ang = np.degrees(Rotation.from_matrix(got[:3, :3] @ truth_t[:3, :3].T).magnitude())
     assert ang < 1.0, ang
+
+
+def test_subset_candidates_score_as_fresh_renders(setup, demo_models):
+    """A subset taken on the device (no rendering) counts what rendering its poses anew does."""
+    from perch_jax.errors import InputError
+
+    s, h, T_ct, truth = setup
+    N = 300
+    P = grid(demo_models["bowl"], T_ct, N, 41)
+    cid = s.add_candidates(h, "bowl", P)
+    idx = np.sort(np.random.default_rng(2).choice(N, 57, replace=False))
+    sub = s.subset_candidates(cid, idx)
+    parent = [Placement.of("bottle", truth["bottle"])]
+    got = s.score_candidates(sub, parent).counts
+    ref = s.score(ScoreRequest(h, "bowl", P[idx], parent=parent)).counts
+    assert got["n_visible"].sum() > 0
+    for k in got:
+        assert np.array_equal(got[k], ref[k]), k
+    assert np.array_equal(s.candidates(sub)["boxes_np"], s.candidates(cid)["boxes_np"][idx])
+    for bad in ([], [5, 5], [3, 1], [N]):
+        with pytest.raises(InputError, match="indices"):
+            s.subset_candidates(cid, bad)
