@@ -1,6 +1,7 @@
 """Real frames (``../shared/real``): estimate every frame, then say per object what went wrong.
 
     python benchmarks/real_frames.py [--real ../shared/real] [--time-limit 60] [--json out.json]
+        [--config JSON] [--warmup DIR]
 
 Per ground-truth object: its visible fraction (BOP 2019 rule: the object rendered alone, its
 pixels where the measured depth is missing or no more than 15 mm in front of it), found or not,
@@ -116,12 +117,20 @@ def main() -> int:
     p.add_argument("--method", default="cperch")
     p.add_argument("--json")
     p.add_argument("--config", default="{}", help="JSON of EstimatorConfig fields, e.g. '{\"max_lift\": 0.015}'")
+    p.add_argument("--warmup", help="first estimate every image of this other BOP dataset (e.g. perch-jax synth's), untimed")
     a = p.parse_args()
     root = pathlib.Path(a.real)
     if not root.is_dir():
         print(f"no real frames at {root}; nothing to do", file=sys.stderr)
         return 0
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
+    if a.warmup:  # a process that has served other frames, as a long-running service has
+        t0, w = time.perf_counter(), BopDataset(a.warmup)
+        for s in w.scene_ids():
+            for i in w.image_ids(s):
+                cfg = EstimatorConfig(**({"method": a.method, "time_limit": a.time_limit} | json.loads(a.config)))
+                estimate_image(w, s, i, [g.obj_id for g in w.ground_truth(s, i)], cfg)
+        say(f"warm-up on {a.warmup}: {time.perf_counter() - t0:.0f} s")
     out = []
     for sub in sorted(d for d in root.iterdir() if (d / "models").is_dir()):
         ds = BopDataset(sub)

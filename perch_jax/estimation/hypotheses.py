@@ -37,6 +37,9 @@ from perch_jax.scoring.requests import edge_cost
 # objects found on the real frames (BENCHMARKS.md, real frames).
 LIFT_ITERATIONS = 6
 LIFT_SAMPLES = 200
+# Before the 6-DoF ICP and rendering, a model keeps at most this many times root_keep of its
+# planar-refined hypotheses (the best-matched): most are culled at the root anyway.
+PRE_RENDER_KEEP = 4
 
 
 @dataclasses.dataclass
@@ -131,13 +134,19 @@ def _within_budget(grids: dict, budget: int) -> dict:
         if total <= budget:
             keep[name] = np.arange(n)
             continue
-        parts = []
-        for r in np.unique(g.rest):
-            idx = np.flatnonzero(g.rest == r)
-            share = max(1, int(budget * len(idx) / total))
-            parts.append(idx[np.argsort(-g.support[idx], kind="stable")[:share]])
-        keep[name] = np.sort(np.concatenate(parts))
+        keep[name] = _best_per_rest(g.rest, g.support, budget * n / total)
     return keep
+
+
+def _best_per_rest(rests: np.ndarray, score: np.ndarray, budget: float) -> np.ndarray:
+    """Increasing indices of about ``budget`` hypotheses (at least one per resting pose): each
+    resting pose a share in proportion to its count, its highest-scoring ones."""
+    parts = []
+    for r in np.unique(rests):
+        idx = np.flatnonzero(rests == r)
+        share = max(1, int(budget * len(idx) / len(rests)))
+        parts.append(idx[np.argsort(-score[idx], kind="stable")[:share]])
+    return np.sort(np.concatenate(parts))
 
 
 def _move_hulls(hulls, X, Y, dx, dy, dth):
@@ -170,7 +179,7 @@ def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls):
     by_fit = np.argsort(-matches, kind="stable")
     _, first = np.unique(key[by_fit], axis=0, return_index=True)
     first = np.sort(by_fit[first])
-    return rests[first], X[first], Y[first], A[first], hulls[first]
+    return rests[first], X[first], Y[first], A[first], hulls[first], matches[first]
 
 
 def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
@@ -240,7 +249,12 @@ def build_hypotheses(
     for name, m in models.items():
         rests, X, Y, A, hulls, _ = (v[keep[name]] for v in grids[name])
         if cfg.icp:
-            rests, X, Y, A, hulls = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls)
+            rests, X, Y, A, hulls, matches = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls)
+            if cfg.root_keep is not None and len(X) > PRE_RENDER_KEEP * cfg.root_keep:
+                # before the 6-DoF ICP and rendering: the best-matched (most ICP correspondences),
+                # per resting pose in proportion to its count, PRE_RENDER_KEEP x root_keep in all
+                kept = _best_per_rest(rests, matches, PRE_RENDER_KEEP * cfg.root_keep)
+                rests, X, Y, A, hulls = (v[kept] for v in (rests, X, Y, A, hulls))
         if len(X) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
         Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)

@@ -272,7 +272,7 @@ def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene):
         name = models[g.obj_id].name
         a, b = full.hyp.cand[name], cut.hyp.cand[name]
         assert b["n"] <= min(a["n"], 2 * k) and (b["n"] < a["n"] or a["n"] <= k)
-        same = np.abs(b["camera"][:, None] - a["camera"][None]).max(axis=(2, 3)) < 1e-9  # (kept, all)
+        same = np.abs(b["camera"][:, None] - a["camera"][None]).max(axis=(2, 3)) < 1e-5  # (kept, all); float32 ICP in other batches
         assert same.any(1).all()
         _, err = _nearest(a, models[g.obj_id], g.pose, info[g.obj_id].diameter)
         _, err_kept = _nearest(b, models[g.obj_id], g.pose, info[g.obj_id].diameter)
