@@ -65,6 +65,11 @@ class EstimatorConfig:
     objects sit up to 17 mm and ~10 degrees off the fitted plane (BENCHMARKS.md, real frames).
     root_keep: per model, how many hypotheses survive the root score (hypotheses.best_at_root:
     the cheapest alone, and as many best-fitting on their unhidden part); None keeps all.
+    pre_render_keep: per model, how many planar-refined hypotheses go on to the 6-DoF ICP and
+    rendering (those with the most ICP correspondences, per resting pose by share); None: all.
+    It halves set-up (real frames, warm: YCB-V 2 15.7 -> 8.4 s, LM-O 17.9 -> 9.9 s at 1200) but
+    correspondence counts rank small objects in clutter badly (LM-O's cat: its right
+    hypotheses lost), so it is off unless a short time limit needs it (BENCHMARKS.md).
     scoring_width: the width of the image hypotheses are generated and culled at;
     search_width: the width the search scores at (the root cull's survivors are rendered again
     there); None: scoring_width.
@@ -98,6 +103,7 @@ class EstimatorConfig:
     max_lift: float = 0.02
     max_tilt_deg: float = 10.0
     root_keep: int | None = 300
+    pre_render_keep: int | None = None
     search_width: int | None = None
 
     def validate(self) -> None:
@@ -117,6 +123,8 @@ class EstimatorConfig:
             raise InputError("max_expansions", f"must be a whole number >= 1, got {self.max_expansions!r}")
         if self.root_keep is not None and not (isinstance(self.root_keep, int) and self.root_keep >= 1):
             raise InputError("root_keep", f"must be a whole number >= 1 or None, got {self.root_keep!r}")
+        if self.pre_render_keep is not None and not (isinstance(self.pre_render_keep, int) and self.pre_render_keep >= 1):
+            raise InputError("pre_render_keep", f"must be a whole number >= 1 or None, got {self.pre_render_keep!r}")
         for f in ("scoring_width", "search_width"):
             v = getattr(self, f)
             if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):

@@ -37,9 +37,6 @@ from perch_jax.scoring.requests import edge_cost
 # objects found on the real frames (BENCHMARKS.md, real frames).
 LIFT_ITERATIONS = 6
 LIFT_SAMPLES = 200
-# Before the 6-DoF ICP and rendering, a model keeps at most this many times root_keep of its
-# planar-refined hypotheses (the best-matched): most are culled at the root anyway.
-PRE_RENDER_KEEP = 4
 
 
 @dataclasses.dataclass
@@ -250,10 +247,10 @@ def build_hypotheses(
         rests, X, Y, A, hulls, _ = (v[keep[name]] for v in grids[name])
         if cfg.icp:
             rests, X, Y, A, hulls, matches = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls)
-            if cfg.root_keep is not None and len(X) > PRE_RENDER_KEEP * cfg.root_keep:
+            if cfg.pre_render_keep is not None and len(X) > cfg.pre_render_keep:
                 # before the 6-DoF ICP and rendering: the best-matched (most ICP correspondences),
-                # per resting pose in proportion to its count, PRE_RENDER_KEEP x root_keep in all
-                kept = _best_per_rest(rests, matches, PRE_RENDER_KEEP * cfg.root_keep)
+                # per resting pose in proportion to its count
+                kept = _best_per_rest(rests, matches, cfg.pre_render_keep)
                 rests, X, Y, A, hulls = (v[kept] for v in (rests, X, Y, A, hulls))
         if len(X) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")

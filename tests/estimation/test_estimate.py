@@ -252,6 +252,22 @@ def _nearest(cand, model, gt_pose, diameter):
     return j, d[j] / diameter
 
 
+def test_pre_render_keep_caps_each_model_before_rendering(scene):
+    """``pre_render_keep`` caps what reaches the 6-DoF ICP and the renderer (per resting pose by
+    share, so at most the cap plus one per resting pose); a bad value names the field."""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    full = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None))
+    cut = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, pre_render_keep=60))
+    for name, c in cut.hyp.cand.items():
+        n_rest = len(cut.unique[name].resting)
+        assert c["n"] <= 60 + n_rest and c["n"] < full.hyp.cand[name]["n"]
+    with pytest.raises(InputError, match="pre_render_keep"):
+        set_up(ds.observation(1, 0), objs, EstimatorConfig(pre_render_keep=0))
+
 def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene):
     """With the default ``root_keep`` each model keeps at most 2 x root_keep hypotheses, all of
     them hypotheses of the uncut set, and for each ground-truth object (the partly hidden ones
