@@ -268,6 +268,7 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
     with pytest.raises(InputError, match="pre_render_keep"):
         set_up(ds.observation(1, 0), objs, EstimatorConfig(pre_render_keep=0))
 
+
 def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene):
     """With the default ``root_keep`` each model keeps at most 2 x root_keep hypotheses, all of
     them hypotheses of the uncut set, and for each ground-truth object (the partly hidden ones
@@ -348,6 +349,114 @@ def test_no_successor_is_a_hidden_guess(scene, demo_models, camera):
             unseen += bool(k["n_visible"][i] >= 8)
     assert unseen > 0  # mostly hidden candidates exist here (the old rule, on n_visible, kept them)
     assert all(tree.null_gid[n] in kept for n in tree.cand)  # "not found" stays open for every model
+
+
+@pytest.fixture(scope="module")
+def tree0(scene):
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+    from perch_jax.estimation.tree import SceneTree
+
+    ds, gts, models = scene
+    return SceneTree(set_up(ds.observation(1, 0), [models[g.obj_id] for g in gts], EstimatorConfig()))
+
+
+def test_lazy_edges_keep_the_cheaper_of_grid_and_refined_pose(tree0):
+    """evaluate() refines a successor's new object by ICP and keeps the cheaper pose: its value is
+    never above the grid cost, a kept refinement costs exactly what scoring its pose afresh gives,
+    and a second call scores nothing (memoised)."""
+    from perch_jax.scoring.scorer import ScoreRequest
+
+    t = tree0
+    succ = t.successors(t.start)
+    order = [j for j in np.argsort(succ.costs, kind="stable") if succ.lazy[j]][:12]
+    refined = 0
+    for j in order:
+        child = succ.states[j]
+        c = t.evaluate(t.start, child)
+        assert c <= succ.costs[j] + 1e-12
+        key = ((), child.gids[-1])
+        if key in t.refined:
+            refined += 1
+            name = t.gid_of[child.gids[-1]][0]
+            k = t.scorer.score(ScoreRequest(t.scene, name, (t.problem.T_ct @ t.refined[key])[None], clutter=True)).counts
+            assert c == pytest.approx(float(t.edge_costs({kk: np.asarray(v) for kk, v in k.items()}, None)[0]))
+            assert c < succ.costs[j]
+        else:
+            assert c == succ.costs[j]
+    assert refined > 0
+    n = t.hypotheses_scored
+    for j in order:
+        t.evaluate(t.start, succ.states[j])
+    assert t.hypotheses_scored == n
+
+
+def test_h_overlap_is_the_share_of_observed_points_left(tree0):
+    """h_overlap = 1 - (observed points explained by the placed objects) / |I|, with each object's
+    n_o as scoring it afresh gives."""
+    from perch_jax.estimation import heuristics
+    from perch_jax.scoring.scorer import ScoreRequest
+
+    t = tree0
+    assert heuristics.h_overlap(t, t.start) == 1.0
+    succ = t.successors(t.start)
+    for j in np.argsort(succ.costs, kind="stable")[:5]:
+        child = succ.states[j]
+        name, i = t.gid_of[child.gids[-1]]
+        if i < 0:
+            assert heuristics.h_overlap(t, child) == 1.0
+            continue
+        pose = t.placement((), child.gids[-1])[1]
+        n_o = int(t.scorer.score(ScoreRequest(t.scene, name, pose[None], clutter=True)).counts["n_o"][0])
+        assert n_o > 0
+        assert heuristics.h_overlap(t, child) == pytest.approx(1 - n_o / t.n_obs)
+
+
+def test_detection_heuristics_point_at_their_model_near_the_detection(scene, tree0):
+    """One heuristic per detection at or above the threshold: 0 for a state whose last object is
+    the detection's model within detection_radius of the detected points, the 1-norm distance
+    farther away, infinite for other models and the root."""
+    import dataclasses
+
+    from perch_jax.estimation import heuristics
+    from perch_jax.geometry.render import render_full
+
+    ds, gts, models = scene
+    cam, _ = ds.camera(1, 0)
+    dets = []
+    for g in gts:
+        d = render_full(models[g.obj_id].render.meshlets, g.pose[None], cam)[0]
+        v, u = np.nonzero(d > 0)
+        dets.append({"label": models[g.obj_id].name, "box": (u.min(), v.min(), u.max() + 1, v.max() + 1), "confidence": 0.9})
+    weak = dict(dets[0], confidence=0.1)  # below detection_threshold (0.2): no heuristic
+    t = tree0
+    saved = t.cfg
+    t.cfg = dataclasses.replace(saved, method="d2p", detections=dets + [weak])
+    try:
+        hs = heuristics.detection_heuristics(t)
+    finally:
+        t.cfg = saved
+    assert len(hs) == len(dets)
+    succ = t.successors(t.start)
+    for det, h in zip(dets, hs):
+        assert h(t.start) == math.inf
+        vals = np.array([h(c) for c in succ.states])
+        mine = np.array([t.gid_of[c.gids[-1]][0] == det["label"] and t.gid_of[c.gids[-1]][1] >= 0 for c in succ.states])
+        assert np.all(np.isinf(vals[~mine])) and np.all(np.isfinite(vals[mine]))
+        assert (vals[mine] == 0).any() and (vals[mine] > saved.detection_radius).any()
+
+
+def test_depth_first_completion_is_a_whole_scene_at_its_edge_costs(tree0):
+    """The fallback (dive) places every object (or declares it not found), and its cost is the sum
+    of its path's edge costs as the tree stands."""
+    from perch_jax.estimation.estimator import dive
+    from perch_jax.estimation.keys import key_of
+
+    t = tree0
+    gids, cost = dive(t, t.cfg.alpha)
+    assert len(gids) == t.K
+    assert cost == pytest.approx(sum(t.edge_cost(key_of(gids[:k]), g) for k, g in enumerate(gids)))
+
 
 def test_memoised_counts_equal_full_rescoring(scene):
     """Reusing a parent's counts where the new object cannot have changed them (SceneTree.reuse) gives
