@@ -9,6 +9,7 @@ import numpy as np
 
 from perch_jax.errors import InputError
 
+SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering
 METHODS = ("perch", "cperch", "d2p", "greedy", "bficp")
 
 
@@ -69,7 +70,8 @@ class EstimatorConfig:
     rendering (those with the most ICP correspondences, per resting pose by share); None: all.
     It halves set-up (real frames, warm: YCB-V 2 15.7 -> 8.4 s, LM-O 17.9 -> 9.9 s at 1200) but
     correspondence counts rank small objects in clutter badly (LM-O's cat: its right
-    hypotheses lost), so it is off unless a short time limit needs it (BENCHMARKS.md).
+    hypotheses lost). "auto" (default): 4 x root_keep when the time limit is 10 s or less
+    (measured there: the same objects found, set-up halved), else all (BENCHMARKS.md).
     scoring_width: the width of the image hypotheses are generated and culled at;
     search_width: the width the search scores at (the root cull's survivors are rendered again
     there); None: scoring_width.
@@ -103,7 +105,7 @@ class EstimatorConfig:
     max_lift: float = 0.02
     max_tilt_deg: float = 10.0
     root_keep: int | None = 300
-    pre_render_keep: int | None = None
+    pre_render_keep: int | str | None = "auto"
     search_width: int | None = None
 
     def validate(self) -> None:
@@ -123,14 +125,23 @@ class EstimatorConfig:
             raise InputError("max_expansions", f"must be a whole number >= 1, got {self.max_expansions!r}")
         if self.root_keep is not None and not (isinstance(self.root_keep, int) and self.root_keep >= 1):
             raise InputError("root_keep", f"must be a whole number >= 1 or None, got {self.root_keep!r}")
-        if self.pre_render_keep is not None and not (isinstance(self.pre_render_keep, int) and self.pre_render_keep >= 1):
-            raise InputError("pre_render_keep", f"must be a whole number >= 1 or None, got {self.pre_render_keep!r}")
+        p = self.pre_render_keep
+        if not (p is None or p == "auto" or (isinstance(p, int) and not isinstance(p, bool) and p >= 1)):
+            raise InputError("pre_render_keep", f"must be a whole number >= 1, 'auto' or None, got {p!r}")
         for f in ("scoring_width", "search_width"):
             v = getattr(self, f)
             if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):
                 raise InputError(f, f"must be a whole number of pixels between 16 and 4096, got {v!r}")
         if self.method == "d2p" and not self.detections:
             raise InputError("detections", "D2P needs detections (label, box, confidence)")
+
+    @property
+    def pre_render_budget(self) -> int | None:
+        """What ``pre_render_keep`` means for this configuration (None: no cut)."""
+        if self.pre_render_keep != "auto":
+            return self.pre_render_keep
+        short = self.time_limit is not None and self.time_limit <= SHORT_TIME_LIMIT
+        return 4 * self.root_keep if short and self.root_keep is not None else None
 
     @property
     def clutter_mode(self) -> bool:

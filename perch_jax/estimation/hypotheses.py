@@ -33,8 +33,8 @@ from perch_jax.scoring.requests import edge_cost
 
 # The local 6-DoF ICP starts from the planar-refined poses and corrects them a little: fewer
 # iterations and samples than the planar ICP. Measured on the LM-O real frame (49,585
-# hypotheses, warm): 28.7 s at 15 iterations x 400 samples, 5.7 s at 6 x 200, with the same
-# objects found on the real frames (BENCHMARKS.md, real frames).
+# hypotheses, warm): 28.7 s at 15 iterations x 400 samples, 5.7 s at 6 x 200; the real frames
+# gave 6 of 14 objects with either (BENCHMARKS.md, real frames).
 LIFT_ITERATIONS = 6
 LIFT_SAMPLES = 200
 
@@ -247,10 +247,11 @@ def build_hypotheses(
         rests, X, Y, A, hulls, _ = (v[keep[name]] for v in grids[name])
         if cfg.icp:
             rests, X, Y, A, hulls, matches = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls)
-            if cfg.pre_render_keep is not None and len(X) > cfg.pre_render_keep:
+            budget = cfg.pre_render_budget
+            if budget is not None and len(X) > budget:
                 # before the 6-DoF ICP and rendering: the best-matched (most ICP correspondences),
                 # per resting pose in proportion to its count
-                kept = _best_per_rest(rests, matches, cfg.pre_render_keep)
+                kept = _best_per_rest(rests, matches, budget)
                 rests, X, Y, A, hulls = (v[kept] for v in (rests, X, Y, A, hulls))
         if len(X) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")

@@ -7,10 +7,10 @@ and scored (Eq. 3.5; C-PERCH Eq. 4.2 with clutter), normalised (Sec. 4.5.3). Suc
 footprint collides with a placed object, or that would be hidden entirely behind placed objects,
 are pruned, and so are those that show less than ``min_visible`` of themselves unhidden (a
 placement almost entirely behind observed surfaces explains nothing: its object is "not found"
-instead, never a cheap hidden guess). Costs are lazy (Sec. 4.5.2): a successor carries the cost of its grid pose; when it is
-about to be expanded, its new object is refined by local ICP of its visible part (matches within
-half the grid step, Sec. 3.6.2), re-rendered and re-scored, and the better of the two poses is
-kept. Counts of earlier expansions are reused where they cannot have changed
+instead, never a cheap hidden guess). Costs are lazy (Sec. 4.5.2): a successor carries the cost
+of its grid pose; when it is about to be expanded, its new object is refined by local ICP of its
+visible part (matches within half the grid step, Sec. 3.6.2), re-rendered and re-scored, and the
+better of the two poses is kept. Counts of earlier expansions are reused where they cannot have changed
 (:mod:`perch_jax.estimation.memo`).
 """
 

@@ -254,7 +254,8 @@ def _nearest(cand, model, gt_pose, diameter):
 
 def test_pre_render_keep_caps_each_model_before_rendering(scene):
     """``pre_render_keep`` caps what reaches the 6-DoF ICP and the renderer (per resting pose by
-    share, so at most the cap plus one per resting pose); a bad value names the field."""
+    share, so at most the cap plus one per resting pose); "auto" cuts only for short time limits;
+    a bad value names the field."""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.problem import set_up
 
@@ -265,8 +266,15 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
     for name, c in cut.hyp.cand.items():
         n_rest = len(cut.unique[name].resting)
         assert c["n"] <= 60 + n_rest and c["n"] < full.hyp.cand[name]["n"]
-    with pytest.raises(InputError, match="pre_render_keep"):
-        set_up(ds.observation(1, 0), objs, EstimatorConfig(pre_render_keep=0))
+    for bad in (0, "some", True):
+        with pytest.raises(InputError, match="pre_render_keep"):
+            set_up(ds.observation(1, 0), objs, EstimatorConfig(pre_render_keep=bad))
+    # "auto" (the default): 4 x root_keep at a time limit of 10 s or less, else no cut
+    assert EstimatorConfig(time_limit=10).pre_render_budget == 4 * EstimatorConfig().root_keep
+    assert EstimatorConfig(time_limit=30).pre_render_budget is None
+    assert EstimatorConfig(time_limit=None).pre_render_budget is None
+    assert EstimatorConfig(time_limit=5, root_keep=None).pre_render_budget is None
+    assert EstimatorConfig(time_limit=60, pre_render_keep=70).pre_render_budget == 70
 
 
 def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene):
