@@ -74,7 +74,10 @@ class EstimatorConfig:
     (measured there: the same objects found, set-up halved), else all (BENCHMARKS.md).
     scoring_width: the width of the image hypotheses are generated and culled at;
     search_width: the width the search scores at (the root cull's survivors are rendered again
-    there); None: scoring_width.
+    there); None: scoring_width. stack_on_tops: also hypothesise objects resting on observed
+    horizontal tops (another object's lid or box top), and test collisions in 3-D. Off by
+    default: on the 10 synthetic side views (nothing stacked) it measured 0.857 against 0.943,
+    and on the real frames the search does not yet find the stacked scene it makes possible.
     """
 
     method: str = "cperch"
@@ -107,6 +110,7 @@ class EstimatorConfig:
     root_keep: int | None = 300
     pre_render_keep: int | str | None = "auto"
     search_width: int | None = None
+    stack_on_tops: bool = False
 
     def validate(self) -> None:
         if self.method not in METHODS:

@@ -1,7 +1,8 @@
 """Object footprints on the table: convex hulls of a resting model, and collision tests between them.
 
-Successors whose footprint overlaps a placed object's by more than a tolerance are pruned before
-they are scored (two solid objects cannot stand in the same place on the table).
+Successors whose footprint overlaps a placed object's by more than a tolerance, at overlapping
+heights, are pruned before they are scored (two solid objects cannot be in the same place; one
+may stand on another).
 
 Shapes: N footprints of V = HULL_VERTICES vertices, (N, V, 2) float64 table-frame x-y (m).
 """
@@ -16,6 +17,9 @@ from scipy.spatial import ConvexHull
 from perch_jax.geometry.models import ObjectModel
 
 HULL_VERTICES = 24
+# How far (m) an object may sink into one it rests on: poses, meshes and measured tops are a few
+# mm off (YCB-Video scene 2: the annotated potted meat can sinks 8 mm into the sugar box).
+STACK_TOLERANCE = 0.015
 
 
 def hulls(model: ObjectModel, rest_T: np.ndarray, yaws: np.ndarray) -> np.ndarray:
@@ -59,16 +63,22 @@ def overlaps(polys: np.ndarray, other: np.ndarray, tol: float) -> np.ndarray:
     return ~(sep_a.any(1) | sep_b.any(1))
 
 
-def colliding(hulls: np.ndarray, centres: np.ndarray, radii: np.ndarray, polys: list, tol: float) -> np.ndarray:
-    """(N,) whether each footprint in (N, V, 2) overlaps any of ``polys`` by more than tol.
+def colliding(hulls: np.ndarray, centres: np.ndarray, radii: np.ndarray, placed: list, tol: float, z=None) -> np.ndarray:
+    """(N,) whether each footprint in (N, V, 2) collides with any placed object by more than tol.
 
-    A bounding-disc test first: only the few footprints near a placed object get the exact test.
+    ``placed``: (polygon (V2, 2), z range (2,) or None) per placed object; ``z``: (N, 2) the
+    candidates' table-frame height ranges, or None. Two objects collide where their footprints
+    overlap and, when both height ranges are known, those overlap by more than max(tol,
+    STACK_TOLERANCE) too (one may stand on the other). A bounding-disc test first: only the few footprints near a placed object get the
+    exact test.
     """
     out = np.zeros(len(hulls), bool)
-    for poly in polys:
+    for poly, pz in placed:
         pc = poly.mean(0)
         pr = float(np.linalg.norm(poly - pc, axis=1).max())
         near = np.flatnonzero(np.linalg.norm(centres - pc, axis=1) < radii + pr - tol)
+        if z is not None and pz is not None and near.size:
+            near = near[np.minimum(z[near, 1], pz[1]) - np.maximum(z[near, 0], pz[0]) > max(tol, STACK_TOLERANCE)]
         if near.size:
             out[near] |= overlaps(hulls[near], poly, tol)
     return out

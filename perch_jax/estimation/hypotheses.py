@@ -37,6 +37,12 @@ from perch_jax.scoring.requests import edge_cost
 # gave 6 of 14 objects with either (BENCHMARKS.md, real frames).
 LIFT_ITERATIONS = 6
 LIFT_SAMPLES = 200
+# Observed tops an object may rest on (see tops()): at least 1.5 cm above the table, 10 points
+# and 40 % of a cell's points above that height in one 5 mm slab.
+TOP_MIN_HEIGHT = 0.015
+TOP_BIN = 0.005
+TOP_MIN_POINTS = 10
+TOP_SHARE = 0.4
 
 
 @dataclasses.dataclass
@@ -84,7 +90,8 @@ def yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> fl
 
 class Grid(NamedTuple):
     """A model's grid hypotheses, (N,) each: resting pose index, x, y, yaw; (N, V, 2) footprints;
-    and support, how many observed points their footprint disc holds."""
+    support, how many observed points their footprint disc holds; and z, the height of the
+    surface they rest on (0: the table; else an observed top, see :func:`tops`)."""
 
     rest: np.ndarray
     x: np.ndarray
@@ -92,12 +99,40 @@ class Grid(NamedTuple):
     yaw: np.ndarray
     hulls: np.ndarray
     support: np.ndarray
+    z: np.ndarray
 
 
-def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: float) -> Grid:
-    """(rest, x, y, yaw, hulls, support) of the model's grid hypotheses: cells whose footprint disc
-    holds observed points; support is how many it holds."""
-    rests, X, Y, A, hulls, support = [], [], [], [], [], []
+def tops(points: np.ndarray, cells: np.ndarray, radius: float) -> np.ndarray:
+    """(C,) the height of an observed horizontal top per grid cell (NaN where none): something
+    an object may rest on besides the table.
+
+    Of the object points (P, 3, table frame) within ``radius`` of a cell in x-y and higher than
+    TOP_MIN_HEIGHT, a top is the most populated TOP_BIN-high slab if it holds at least
+    TOP_MIN_POINTS of them and TOP_SHARE of them (a vertical face spreads over many slabs; a
+    horizontal face lies in one); its height is their median.
+    """
+    out = np.full(len(cells), np.nan)
+    if len(points) == 0:
+        return out
+    kd = cKDTree(points[:, :2])
+    for c, idx in enumerate(kd.query_ball_point(cells, radius)):
+        z = points[idx, 2]
+        z = z[z > TOP_MIN_HEIGHT]
+        if len(z) < TOP_MIN_POINTS:
+            continue
+        b = np.floor(z / TOP_BIN).astype(int)
+        vals, counts = np.unique(b, return_counts=True)
+        k = int(np.argmax(counts))
+        if counts[k] >= max(TOP_MIN_POINTS, TOP_SHARE * len(z)):
+            out[c] = float(np.median(z[b == vals[k]]))
+    return out
+
+
+def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: float, top: np.ndarray | None = None) -> Grid:
+    """(rest, x, y, yaw, hulls, support, z) of the model's grid hypotheses: cells whose footprint
+    disc holds observed points; support is how many it holds. With ``top`` ((C,) heights, NaN
+    for none) a cell with a top also gets the hypotheses resting on it."""
+    rests, X, Y, A, hulls, support, Z = [], [], [], [], [], [], []
     for k, T in enumerate(model.resting.transforms):
         period = yaw_period(model, T)
         yaws = np.array([0.0]) if period == 0 else np.arange(0, period - 1e-9, math.radians(yaw_step_deg))
@@ -105,7 +140,10 @@ def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: fl
         radius = float(np.linalg.norm(fp, axis=1).max())
         held = np.asarray(tree.query_ball_point(cells, radius, return_length=True))
         near = held > 0
-        c = cells[near]
+        c, h, z = cells[near], held[near], np.zeros(int(near.sum()))
+        if top is not None:
+            up = near & np.isfinite(top)
+            c, h, z = np.concatenate([c, cells[up]]), np.concatenate([h, held[up]]), np.concatenate([z, top[up]])
         H = footprint_hulls(model, T, yaws)  # (Y, V, 2)
         for iy, a in enumerate(yaws):
             rests.append(np.full(len(c), k))
@@ -113,9 +151,10 @@ def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: fl
             Y.append(c[:, 1])
             A.append(np.full(len(c), a))
             hulls.append(H[iy][None] + c[:, None, :])
-            support.append(held[near])
-    rests, X, Y, A, support = (np.concatenate(v) if v else np.zeros(0) for v in (rests, X, Y, A, support))
-    return Grid(rests, X, Y, A, (np.concatenate(hulls) if hulls else np.zeros((0, 0, 2))), support)
+            support.append(h)
+            Z.append(z)
+    rests, X, Y, A, support, Z = (np.concatenate(v) if v else np.zeros(0) for v in (rests, X, Y, A, support, Z))
+    return Grid(rests, X, Y, A, (np.concatenate(hulls) if hulls else np.zeros((0, 0, 2))), support, Z)
 
 
 def _within_budget(grids: dict, budget: int) -> dict:
@@ -154,10 +193,10 @@ def _move_hulls(hulls, X, Y, dx, dy, dth):
     return turned + np.stack([X + dx, Y + dy], 1)[:, None, :]
 
 
-def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls):
+def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Z):
     """Refine every grid hypothesis against the observation (Sec. 3.6.2), batched; drop those that
     found no observed surface to lock onto; keep one of each group that converged to the same place."""
-    Tt = table_poses(model.resting.transforms, rests.astype(int), X, Y, A)
+    Tt = _poses(model, rests, X, Y, A, Z)
     motion, matches, facing = scorer.refine_poses(
         scene, name, T_ct @ Tt, np.stack([X, Y], 1), T_ct,
         max_dist=cfg.grid_step / 2, max_shift=cfg.grid_step / 2, max_turn=math.radians(cfg.yaw_step_deg) / 2,
@@ -166,17 +205,41 @@ def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls):
     alive = matches >= np.maximum(8, cfg.min_support * facing)
     if len(alive) and not alive.any():  # keep the best-supported one: the model stays in the search (or is "not found")
         alive[int(np.argmax(matches))] = True
-    rests, X, Y, A, hulls, motion, matches = (v[alive] for v in (rests, X, Y, A, hulls, motion, matches))
+    rests, X, Y, A, hulls, motion, matches, Z = (v[alive] for v in (rests, X, Y, A, hulls, motion, matches, Z))
     moved = matches >= 10
     dx, dy, dth = (np.where(moved, motion[:, k], 0.0) for k in range(3))
     hulls = _move_hulls(hulls, X, Y, dx, dy, dth)
     X, Y, A = X + dx, Y + dy, A + dth
-    key = np.stack([rests, np.round(X / 0.01), np.round(Y / 0.01), np.round((A % (2 * np.pi)) / (math.radians(cfg.yaw_step_deg) / 4))], 1)
+    key = np.stack(
+        [
+            rests,
+            np.round(X / 0.01),
+            np.round(Y / 0.01),
+            np.round((A % (2 * np.pi)) / (math.radians(cfg.yaw_step_deg) / 4)),
+            np.round(Z / 0.01),
+        ],
+        1,
+    )
     # of each group, keep the hypothesis with the most correspondences (the best fit)
     by_fit = np.argsort(-matches, kind="stable")
     _, first = np.unique(key[by_fit], axis=0, return_index=True)
     first = np.sort(by_fit[first])
-    return rests[first], X[first], Y[first], A[first], hulls[first], matches[first]
+    return rests[first], X[first], Y[first], A[first], hulls[first], matches[first], Z[first]
+
+
+def _poses(model, rests, X, Y, A, Z) -> np.ndarray:
+    """(N, 4, 4) table-from-model poses of hypotheses resting at heights Z (0: on the table)."""
+    Tt = table_poses(model.resting.transforms, rests.astype(int), X, Y, A)
+    Tt[:, 2, 3] += Z
+    return Tt
+
+
+def z_ranges(model, Tt: np.ndarray) -> np.ndarray:
+    """(N, 2) lowest and highest table-frame height of the model at table poses (N, 4, 4)."""
+    v = model.mesh.vertices
+    v = v[np.linspace(0, len(v) - 1, min(len(v), 400)).astype(int)]
+    z = v @ Tt[:, 2, :3].T + Tt[:, 2, 3]  # (V, N)
+    return np.stack([z.min(0), z.max(0)], 1)
 
 
 def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
@@ -215,7 +278,7 @@ def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
 
 
 def build_hypotheses(
-    scorer, scene: str, models: dict, cfg, region, T_ct: np.ndarray, cloud_xy: np.ndarray, say, t0: float, search_scene: str | None = None
+    scorer, scene: str, models: dict, cfg, region, T_ct: np.ndarray, cloud: np.ndarray, say, t0: float, search_scene: str | None = None
 ) -> Hypotheses:
     """Generate, refine and render every model's hypotheses (see the module docstring).
 
@@ -223,7 +286,7 @@ def build_hypotheses(
       scorer, scene: the scorer and its scene id (the object points of the frame).
       models: model name -> ObjectModel (each model once, replicates share its hypotheses).
       cfg: the EstimatorConfig; region: table-frame (x_min, x_max, y_min, y_max) search region.
-      T_ct: (4, 4) camera-from-table; cloud_xy: (P, 2) table-frame x-y of the observed object points.
+      T_ct: (4, 4) camera-from-table; cloud: (P, 3) table-frame observed object points.
       say, t0: progress callback and the estimate's start time (for its messages).
       search_scene: the same frame at the search's scoring resolution, if it differs from
         ``scene``'s: the root cull's survivors are rendered again there.
@@ -233,9 +296,10 @@ def build_hypotheses(
     ys = np.arange(y0, y1 + 1e-9, cfg.grid_step)
     GX, GY = np.meshgrid(xs, ys, indexing="ij")
     cells = np.stack([GX.reshape(-1), GY.reshape(-1)], 1)
-    tree = cKDTree(cloud_xy)
+    tree = cKDTree(cloud[:, :2])
     cand, gid_of, total = {}, [], 0
-    grids = {name: _grid(m, cells, tree, cfg.yaw_step_deg) for name, m in models.items()}
+    top = tops(cloud, cells, cfg.grid_step) if cfg.stack_on_tops else None
+    grids = {name: _grid(m, cells, tree, cfg.yaw_step_deg, top) for name, m in models.items()}
     for name, g in grids.items():
         if len(g.x) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
@@ -244,18 +308,18 @@ def build_hypotheses(
     if n_grid > cfg.max_hypotheses:
         say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported per model")
     for name, m in models.items():
-        rests, X, Y, A, hulls, _ = (v[keep[name]] for v in grids[name])
+        rests, X, Y, A, hulls, _, Z = (v[keep[name]] for v in grids[name])
         if cfg.icp:
-            rests, X, Y, A, hulls, matches = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls)
+            rests, X, Y, A, hulls, matches, Z = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls, Z)
             budget = cfg.pre_render_budget
             if budget is not None and len(X) > budget:
                 # before the 6-DoF ICP and rendering: the best-matched (most ICP correspondences),
                 # per resting pose in proportion to its count
                 kept = _best_per_rest(rests, matches, budget)
-                rests, X, Y, A, hulls = (v[kept] for v in (rests, X, Y, A, hulls))
+                rests, X, Y, A, hulls, Z = (v[kept] for v in (rests, X, Y, A, hulls, Z))
         if len(X) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
-        Tt = table_poses(m.resting.transforms, rests.astype(int), X, Y, A)
+        Tt = _poses(m, rests, X, Y, A, Z)
         if cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
             Tt, X, Y, A, hulls = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls)
         Tc = T_ct @ Tt
@@ -274,6 +338,7 @@ def build_hypotheses(
         cand[name] = {
             "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": Tc,
             "hulls": hulls, "hull_centre": hc, "hull_radius": np.linalg.norm(hulls - hc[:, None], axis=-1).max(1),
+            "z_range": z_ranges(m, Tt) if cfg.stack_on_tops else None,  # None: 2-D collision tests
             "base": base, "n": len(X),
         }  # fmt: skip
         total += len(X)

@@ -49,7 +49,8 @@ def reusable(tree, s, placed: tuple, residual: bool):
 
     ``same``: the batch of this very partial scene, from an earlier alpha; ``prev``: the batch of
     its parent (s without its last object o); ``box``: o's image box (None if o covers nothing or
-    was "not found"); ``poly``: o's footprint (None for "not found"), for the collision update.
+    was "not found"); ``poly``: o's (footprint, height range) (None for "not found"), for the
+    collision update.
     """
     if not tree.reuse:
         return None, None, None, None
@@ -74,7 +75,7 @@ def update_counts(tree, c: dict, prev: Batch, name: str, parent: list, box, poly
     cfg = tree.cfg
     coll = prev.colliding[name]
     if poly is not None:
-        coll = coll | colliding(c["hulls"], c["hull_centre"], c["hull_radius"], [poly], cfg.collision_tolerance)
+        coll = coll | colliding(c["hulls"], c["hull_centre"], c["hull_radius"], [poly], cfg.collision_tolerance, z=c["z_range"])
     k = prev.counts[name]
     if box is not None:
         # outside residual mode the counts read the parent depth only where the candidate is drawn

@@ -140,7 +140,7 @@ def set_up(
             fine = None
     pts = sc.camera.backproject(sc.depth)[sc.depth > 0]
     cloud = ObservedCloud(to_table(T_tc, pts))
-    hyp = build_hypotheses(scorer, scene, unique, config, pre.region, T_ct, cloud.points[:, :2], say, t0, search_scene=fine)
+    hyp = build_hypotheses(scorer, scene, unique, config, pre.region, T_ct, cloud.points, say, t0, search_scene=fine)
     if fine is not None:  # the search scores at the finer resolution
         scorer.drop_scene(scene)
         scene, sc = fine, scorer.scene(fine)

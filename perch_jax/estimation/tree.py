@@ -107,8 +107,9 @@ class SceneTree:
         have = Counter(self.gid_of[g][0] for g in state.gids)
         return self.problem.counts - have
 
-    def footprints(self, state: State) -> list[np.ndarray]:
-        """The footprints of the objects placed in ``state`` (refined ones moved with their ICP motion)."""
+    def footprints(self, state: State) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(footprint, height range) of the objects placed in ``state`` (refined footprints moved
+        with their ICP motion, which is planar: heights unchanged)."""
         out, prefix = [], []
         for gid in state.gids:
             name, i = self.gid_of[gid]
@@ -117,14 +118,15 @@ class SceneTree:
                 continue
             r = self.refined.get((key_of(prefix), gid))
             c = self.cand[name]
+            zr = None if c["z_range"] is None else c["z_range"][i]
             if r is None:
-                out.append(c["hulls"][i])
+                out.append((c["hulls"][i], zr))
             else:
                 dx, dy = r[0, 3] - c["x"][i], r[1, 3] - c["y"][i]
                 dyaw = math.atan2(r[1, 0], r[0, 0]) - math.atan2(c["table"][i][1, 0], c["table"][i][0, 0])
                 cs, sn = math.cos(dyaw), math.sin(dyaw)
                 h = c["hulls"][i] - [c["x"][i], c["y"][i]]
-                out.append(h @ np.array([[cs, -sn], [sn, cs]]).T + [c["x"][i] + dx, c["y"][i] + dy])
+                out.append((h @ np.array([[cs, -sn], [sn, cs]]).T + [c["x"][i] + dx, c["y"][i] + dy], zr))
             prefix.append(gid)
         return out
 
@@ -190,7 +192,7 @@ class SceneTree:
             else:
                 # footprints colliding with a placed object are pruned before they are scored
                 polys = self.footprints(s) if polys is None else polys
-                coll = colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance)
+                coll = colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance, z=c["z_range"])
                 free = np.flatnonzero(~coll)
                 idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
                 res = self.scorer.score_candidates(

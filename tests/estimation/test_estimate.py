@@ -237,8 +237,8 @@ def test_within_budget_keeps_the_best_supported():
 
     z = np.zeros(6)
     # model a: resting pose 0 (4 cells) and 1 (2 cells, fewer points: a small footprint); model b: 2 cells
-    a = Grid(np.array([0, 0, 0, 0, 1, 1]), z, z, z, z, np.array([5, 1, 9, 3, 2, 1]))
-    b = Grid(np.zeros(2), z[:2], z[:2], z[:2], z[:2], np.array([4, 8]))
+    a = Grid(np.array([0, 0, 0, 0, 1, 1]), z, z, z, z, np.array([5, 1, 9, 3, 2, 1]), z)
+    b = Grid(np.zeros(2), z[:2], z[:2], z[:2], z[:2], np.array([4, 8]), z[:2])
     keep = _within_budget({"a": a, "b": b}, 4)  # 8 hypotheses, 4 allowed: shares 2, 1 and 1
     assert keep["a"].tolist() == [0, 2, 4] and keep["b"].tolist() == [1]
     assert _within_budget({"a": a, "b": b}, 8)["a"].tolist() == list(range(6))
@@ -581,3 +581,51 @@ def test_estimate_cli_writes_bop_results(scene, tmp_path, capsys):
         err = capsys.readouterr().err
         assert rc == 2 and field in err, (argv, err)
         assert not bad.exists()
+
+
+def test_tops_find_horizontal_surfaces_not_vertical_faces():
+    """tops(): a cell over a flat top at 4 cm reports 4 cm; a cell seeing only a vertical face
+    (points spread over 0-12 cm) and a cell with points on the table only report none."""
+    from perch_jax.estimation.hypotheses import tops
+
+    rng = np.random.default_rng(0)
+    flat = np.c_[rng.uniform(-0.02, 0.02, (200, 2)), 0.04 + rng.normal(0, 0.001, 200)]
+    face = np.c_[np.full(200, 0.3), rng.uniform(-0.02, 0.02, 200), rng.uniform(0.0, 0.12, 200)]
+    table = np.c_[rng.uniform(0.58, 0.62, (200, 2)), np.zeros(200)]
+    got = tops(np.concatenate([flat, face, table]), np.array([[0.0, 0.0], [0.3, 0.0], [0.6, 0.6]]), 0.03)
+    assert got[0] == pytest.approx(0.04, abs=0.002) and np.isnan(got[1]) and np.isnan(got[2])
+
+
+def test_objects_may_stand_on_each_other_but_not_interpenetrate():
+    """Footprints that overlap collide unless both height ranges are known and overlap by no
+    more than STACK_TOLERANCE (one stands on the other)."""
+    from perch_jax.estimation.footprints import STACK_TOLERANCE, colliding
+
+    sq = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]])
+    hull, centre, radius = sq[None], np.zeros((1, 2)), np.array([0.05])
+    box = (sq + [0.01, 0.0], np.array([0.0, 0.04]))
+    on_top = np.array([[0.04 - STACK_TOLERANCE / 2, 0.12]])
+    inside = np.array([[0.04 - 2 * STACK_TOLERANCE, 0.1]])
+    assert not colliding(hull, centre, radius, [box], 0.006, z=on_top)[0]
+    assert colliding(hull, centre, radius, [box], 0.006, z=inside)[0]
+    assert colliding(hull, centre, radius, [(box[0], None)], 0.006, z=on_top)[0]  # height unknown: 2-D test
+    assert colliding(hull, centre, radius, [box], 0.006)[0]
+
+
+def test_stack_on_tops_adds_raised_hypotheses(scene):
+    """With ``stack_on_tops`` some hypotheses rest on observed tops (their lowest point well above
+    the table) and every candidate carries its height range; without it none do."""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.hypotheses import z_ranges
+    from perch_jax.estimation.problem import set_up
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    on = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=True, root_keep=None))
+    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None))
+    lift = EstimatorConfig().max_lift
+    raised = sum(int((c["z_range"][:, 0] > lift + 0.005).sum()) for c in on.hyp.cand.values())
+    assert raised > 0 and all(c["z_range"].shape == (c["n"], 2) for c in on.hyp.cand.values())
+    for name, c in off.hyp.cand.items():
+        assert c["z_range"] is None
+        assert np.all(z_ranges(off.unique[name], c["table"])[:, 0] <= lift + 0.005)  # all on the table
