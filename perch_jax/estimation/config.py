@@ -139,6 +139,11 @@ class EstimatorConfig:
         if self.method == "d2p" and not self.detections:
             raise InputError("detections", "D2P needs detections (label, box, confidence)")
 
+    def shown(self, counts: dict) -> np.ndarray:
+        """(N,) whether each scored placement shows enough of itself to be placed: unhidden
+        pixels (n_r) at least ``min_visible`` of its drawn ones, and 8."""
+        return counts["n_r"] >= np.maximum(8, self.min_visible * counts["n_drawn"])
+
     @property
     def pre_render_budget(self) -> int | None:
         """What ``pre_render_keep`` means for this configuration (None: no cut)."""

@@ -269,7 +269,7 @@ def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
     at the root, where its occluder is not yet placed, and would otherwise be ranked low.
     """
     k = scorer.score_candidates(cid, (), clutter=True).counts
-    seen = k["n_r"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])  # as the tree's successors must be
+    seen = cfg.shown(k)  # as the tree's successors must
     cost = np.where(seen, edge_cost(k, alpha=cfg.alpha, normalize=cfg.normalize), np.inf)
     fit = np.where(seen, edge_cost(k, normalize=cfg.normalize), np.inf)
     n = cfg.root_keep

@@ -19,7 +19,7 @@ from perch_jax.estimation.hypotheses import Hypotheses, build_hypotheses
 from perch_jax.estimation.icp import ObservedCloud
 from perch_jax.geometry.camera import Camera
 from perch_jax.geometry.models import ObjectModel
-from perch_jax.scene.observation import Observation
+from perch_jax.scene.observation import Observation, scoring_factor
 from perch_jax.scene.preprocess import Preprocessed, preprocess
 from perch_jax.scene.support import Table, estimate_table
 from perch_jax.scene.table import check_rigid
@@ -132,12 +132,10 @@ def set_up(
         scorer.add_model(m)
     scene = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.scoring_width)
     sc = scorer.scene(scene)
+    cam = pre.observation.camera
     fine = None
-    if config.search_width is not None:
+    if config.search_width is not None and scoring_factor(cam, config.search_width) != scoring_factor(cam, config.scoring_width):
         fine = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.search_width)
-        if scorer.scene(fine).depth.shape == sc.depth.shape:
-            scorer.drop_scene(fine)
-            fine = None
     pts = sc.camera.backproject(sc.depth)[sc.depth > 0]
     cloud = ObservedCloud(to_table(T_tc, pts))
     hyp = build_hypotheses(scorer, scene, unique, config, pre.region, T_ct, cloud.points, say, t0, search_scene=fine)

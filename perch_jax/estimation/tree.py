@@ -206,7 +206,7 @@ class SceneTree:
             # an object must be seen to be placed: its unhidden pixels (|dR \ dC|) at least
             # min_visible of its drawn ones (and 8), else a placement hidden behind observed
             # surfaces would cost at most alpha, less than "not found"
-            keep &= k["n_r"] >= np.maximum(8, cfg.min_visible * k["n_drawn"])
+            keep &= cfg.shown(k)
             keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
             keep &= cost - (self.residual_part(rr) if residual else 0) <= cfg.max_edge_cost
             batch.counts[name], batch.cost[name], batch.residual[name], batch.colliding[name] = k, cost, rr, coll
