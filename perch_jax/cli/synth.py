@@ -16,6 +16,7 @@ def add_parser(sub) -> None:
     s.add_argument("--clutter", default="0-3", help="unmodelled clutter objects per scene, N or MIN-MAX (default 0-3)")
     s.add_argument("--sensor", "--noise", dest="noise", default="kinect", help="sensor noise model: kinect, realsense or none")
     s.add_argument("--elevation", default="15-40", help="camera elevation above the table, degrees, MIN-MAX (up to 90: straight down)")
+    s.add_argument("--resolution", default="640x480", help="image size WIDTHxHEIGHT (default 640x480; e.g. 1280x720)")
     s.add_argument("--roll", type=float, default=8.0, help="camera roll, degrees: drawn from [-ROLL, ROLL] (up to 180)")
     s.add_argument("--rest-jitter", default="0,0", help="LIFT_MM,TILT_DEG: objects sit up to this far off the table plane (default 0,0)")
     s.add_argument("--models", default="auto", help="ycbv, demo, auto (ycbv when present) or a folder of meshes")
@@ -46,7 +47,13 @@ def run(args) -> int:
     if lift < 0 or tilt < 0:
         raise InputError("rest_jitter", "lift and tilt must be >= 0")
 
+    try:
+        width, height = (int(v) for v in args.resolution.lower().split("x"))
+    except ValueError:
+        raise InputError("resolution", f"expected WIDTHxHEIGHT such as 1280x720, got {args.resolution!r}") from None
     cfg = SynthConfig(
+        width=width,
+        height=height,
         scenes=args.scenes,
         objects=tuple(int(x) for x in args.objects.split("-")) if "-" in args.objects else (int(args.objects),) * 2,
         clutter=tuple(int(x) for x in args.clutter.split("-")) if "-" in args.clutter else (int(args.clutter),) * 2,

@@ -5,8 +5,10 @@ random resting poses and yaws, placed touching each other (each new object slide
 already placed until it meets it, then backs off by 0-8 mm) so that they occlude one another from
 most viewpoints; 0-3 unmodelled clutter objects placed the same way; a table top, the floor below
 it and often a wall beside the table; a random camera (distance, elevation, azimuth, a little roll)
-looking at the group; and depth sensor noise (noise.py: axial noise growing with z^2,
-quantisation, dropouts at depth edges). Objects are rendered from their full-resolution meshes.
+looking at the group, with the chosen sensor's intrinsics at the chosen image size
+(:data:`INTRINSICS`: 640x480 or 1280x720); and depth sensor noise (noise.py: axial noise growing
+with z^2, quantisation, dropouts at depth edges; for the RealSense also flying pixels and stereo
+shadows). Objects are rendered from their full-resolution meshes.
 
 Written per scene (BOP layout, one image ``im_id`` 0 per scene): ``depth/000000.png`` (scale 0.1
 mm), ``scene_camera.json``, ``scene_gt.json``, ``scene_gt_info.json`` (visib_fract,
@@ -37,6 +39,26 @@ from perch_jax.scene.noise import SENSORS, apply_noise
 from perch_jax.scene.table import look_at_table, yaw_matrix
 
 YCBV_K = (1066.778, 1067.487, 312.9869, 241.3109)
+
+# Pinhole intrinsics (fx, fy, cx, cy) per sensor and image size. "kinect": the YCB-Video camera (an
+# Asus Xtion, structured light as the Kinect v1; the datasets of earlier versions); "realsense": a
+# D435's depth aligned to its colour stream (about 69 x 42 degrees at 1280x720, a 4:3 crop at
+# 640x480). Other sizes scale the entry of the same aspect ratio (else 640x480) to the width.
+INTRINSICS = {
+    "kinect": {(640, 480): YCBV_K},
+    "realsense": {(640, 480): (615.0, 615.0, 320.0, 240.0), (1280, 720): (922.5, 922.5, 640.0, 360.0)},
+}
+
+
+def sensor_camera(sensor: str, width: int, height: int) -> Camera:
+    """The :data:`INTRINSICS` camera of ``sensor`` ("none": kinect's) at ``width`` x ``height``."""
+    table = INTRINSICS.get(sensor, INTRINSICS["kinect"])
+    same = [wh for wh in table if wh[0] * height == wh[1] * width]
+    w0, h0 = same[0] if same else (640, 480) if (640, 480) in table else next(iter(table))
+    fx, fy, cx, cy = table[(w0, h0)]
+    sx, sy = width / w0, height / h0
+    return Camera(fx * sx, fy * sy, cx * sx, cy * sy, width, height)
+
 
 # Geometric symmetries of the YCB-V objects, as a depth sensor sees them (texture ignored).
 YCBV_SYMMETRY = {
@@ -270,6 +292,8 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
         raise InputError("noise", f"unknown sensor {config.sensor!r}; use one of {', '.join(SENSORS)}")
     if config.scenes < 1:
         raise InputError("scenes", "must be at least 1")
+    if not (64 <= config.width <= 4096 and 48 <= config.height <= 4096):
+        raise InputError("resolution", f"expected 64-4096 x 48-4096 pixels, got {config.width}x{config.height}")
     lo, hi = config.objects
     if not 1 <= lo <= hi:
         raise InputError("objects", f"expected 1 <= min <= max, got {config.objects}")
@@ -298,8 +322,7 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
             **symmetry_to_bop(sym),
         }  # fmt: skip
     (mdir / "models_info.json").write_text(json.dumps(info, indent=1))
-    K = np.array(YCBV_K) * np.array([config.width / 640, config.height / 480, config.width / 640, config.height / 480])
-    cam = Camera(K[0], K[1], K[2], K[3], config.width, config.height)
+    cam = sensor_camera(config.sensor, config.width, config.height)
     scenes = []
     for s in range(1, config.scenes + 1):
         n_obj = int(rng.integers(lo, hi + 1))
@@ -359,7 +382,7 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
             room.append((w, Tw))
         parts = [(it.meshlets, T) for it, T in zip(items, poses)] + [(build_meshlets(m.vertices, m.faces, False), T) for m, T in room]
         clean, label, alone = render_scene(cam, T_ct, parts)
-        noisy = apply_noise(clean, config.sensor, rng)
+        noisy = apply_noise(clean, config.sensor, rng, fx=cam.fx)
         sdir = out / "test" / f"{s:06d}"
         (sdir / "depth").mkdir(parents=True, exist_ok=True)
         write_depth_png(sdir / "depth" / "000000.png", noisy, 0.1)

@@ -159,6 +159,7 @@ def estimate(
     problem = set_up(
         observation, objects, cfg, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress
     )
+    setup_seconds = time.perf_counter() - t0  # table, preprocessing, hypotheses (ICP, rendering, root cull)
     tree = SceneTree(problem)
     say = problem.say
     particles = []
@@ -210,6 +211,7 @@ def estimate(
         hypotheses_grid=problem.hyp.n_grid,  # before the max_hypotheses budget, ICP and merging
         hypotheses_scored=tree.hypotheses_scored,
         seconds=round(time.perf_counter() - t0, 3),
+        setup_seconds=round(setup_seconds, 3),
         not_found=sorted(tree.gid_of[g][0] for g in gids if tree.gid_of[g][1] < 0),
     )
     return Result(

@@ -2,7 +2,8 @@
 
 :func:`preprocess` removes the plane, points below it, points above ``max_height``, points
 outside the table's footprint (walls beside the table stand outside it) and outside an optional
-mask or workspace box, and returns the object points with the x-y search region they span.
+mask or workspace box, and flying pixels (:func:`flying_pixels`), and returns the object points
+with the x-y search region they span.
 """
 
 from __future__ import annotations
@@ -26,6 +27,30 @@ def _near_polygon(pts: np.ndarray, poly: np.ndarray, margin: float) -> np.ndarra
     t = np.clip(((pts[:, None, :] - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-12), 0, 1)
     dist = np.linalg.norm(pts[:, None, :] - (a + t[..., None] * d), axis=-1).min(1)
     return inside | (dist <= margin)
+
+
+def flying_pixels(depth: np.ndarray, fx: float, min_support: int = 2) -> np.ndarray:
+    """(H, W) bool valid pixels of (H, W) depth (m, 0 = missing) that lie on no surface: the
+    flying pixels of depth edges, whose depth falls between the surfaces on either side.
+
+    Each of a pixel's 8 neighbours that is valid and within tau(z) = max(4 sigma(z), 4 z / fx) of
+    its depth supports it (a surface seen up to 75 degrees from head-on changes by 3.7 z / fx per
+    pixel; sigma: the axial noise); a pixel with fewer than ``min_support`` is flying. A thin
+    structure one pixel wide keeps the two neighbours along it. (scikit-image's rank filters take
+    integer images and its edge-aware filters smooth depth rather than remove points, so this is
+    eight array shifts.)
+    """
+    d = np.asarray(depth, np.float64)
+    tau = np.maximum(4 * depth_sigma(d), 4 * d / fx)
+    pad = np.pad(d, 1)
+    H, W = d.shape
+    support = np.zeros(d.shape, np.int8)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dy or dx:
+                nb = pad[1 + dy : 1 + dy + H, 1 + dx : 1 + dx + W]
+                support += (nb > 0) & (np.abs(nb - d) < tau)
+    return (d > 0) & (support < min_support)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +84,7 @@ def preprocess(
     footprint_margin: float | None = None,
     min_wall_extent: float = 0.4,
     min_points: int = 20,
+    drop_flying: bool = True,
 ) -> Preprocessed:
     """Remove the table and everything that is not on it (see the module docstring).
 
@@ -73,6 +99,7 @@ def preprocess(
         footprint. Off by default: objects near the camera hide the table under them, and walls
         beside the table are removed as walls.
       min_wall_extent: vertical planes wider than this (and 30 cm tall) are walls, not objects.
+      drop_flying: remove :func:`flying_pixels` from the object points.
     """
     table = table or estimate_table(obs)
     cam = obs.camera
@@ -96,7 +123,9 @@ def preprocess(
         if b.shape != (4,) or not (b[0] < b[1] and b[2] < b[3]):
             raise InputError("bounds", "expected (x_min, x_max, y_min, y_max) with min < max")
         keep &= (Q[..., 0] >= b[0]) & (Q[..., 0] <= b[1]) & (Q[..., 1] >= b[2]) & (Q[..., 1] <= b[3])
-    # Isolated pixels (flying points at depth edges) are noise, not objects.
+    # Flying pixels at depth edges, then what is left isolated, are noise, not objects.
+    if drop_flying:
+        keep &= ~flying_pixels(obs.depth, cam.fx)
     keep = ndimage.binary_opening(keep, structure=np.ones((2, 2)))
     if keep.sum() < min_points:
         raise InputError("depth", f"only {int(keep.sum())} points stand on the table; nothing to estimate")

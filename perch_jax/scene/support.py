@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 
 import numpy as np
 from scipy import ndimage
 from scipy.spatial import ConvexHull
+from skimage.measure import ransac
 
 from perch_jax.errors import InputError
 from perch_jax.scene.observation import Observation
@@ -90,23 +92,61 @@ def _orient(n, d, up):
     return (-n, -d) if flip else (n, d)
 
 
+class PlaneModel:
+    """A plane n . p + d = 0 (unit n) as ``skimage.measure.ransac`` fits it: data are (points (N, 3),
+    inlier bands (N,)) and a point's residual is its distance to the plane in units of its band,
+    so that the band can grow with the depth noise (``residual_threshold`` 1)."""
+
+    def __init__(self, n=None, d: float = 0.0):
+        self.n, self.d = n, d
+
+    @classmethod
+    def from_estimate(cls, pts: np.ndarray, band: np.ndarray) -> PlaneModel:
+        if len(pts) == 3:
+            (ax, ay, az), (bx, by, bz) = (pts[1] - pts[0]).tolist(), (pts[2] - pts[0]).tolist()
+            n = np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])  # np.cross: 10x slower here
+            nn = math.sqrt(n @ n)
+            return cls(n / nn, -float(n @ pts[0]) / nn) if nn > 1e-9 else cls()
+        return cls(*_fit(pts))
+
+    def residuals(self, pts: np.ndarray, band: np.ndarray) -> np.ndarray:
+        return np.abs(pts @ self.n + self.d) / band
+
+    def __bool__(self) -> bool:  # skimage: a falsy model is a failed estimate (collinear sample)
+        return self.n is not None
+
+
+def fit_plane(pts, band, rng, iterations: int, valid=None):
+    """RANSAC plane (n, d, inlier count) of (N, 3) points with (N,) inlier bands, or None:
+    ``skimage.measure.ransac`` over 3-point samples, ``valid(n)`` rejecting sampled planes (by
+    their normal, either sign), then a least-squares refit on the best sample's inliers (which
+    ``valid`` is not asked again: the callers refine and check the plane they keep)."""
+    if len(pts) < 3:
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no inliers" / "refit not valid": handled below
+        model, inl = ransac(
+            (pts, band),
+            PlaneModel,
+            3,
+            1.0,
+            max_trials=iterations,
+            rng=rng,
+            is_model_valid=None if valid is None else (lambda m, *_: valid(m.n)),
+        )
+    if model is None or inl is None or not model:
+        return None
+    return model.n, model.d, int(inl.sum())
+
+
 def _ransac(pts, band, up, cos_tilt, iterations, rng):
     """Best plane (n, d, inlier count) of points by RANSAC, or None: up-facing (within the tilt
     of ``up``), or of any orientation when ``up`` is None (normal towards the camera)."""
-    best, best_score = None, -1
-    tri = rng.integers(0, len(pts), (iterations, 3))
-    for a, b, c in tri:
-        n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
-        nn = np.linalg.norm(n)
-        if nn < 1e-9:
-            continue
-        n, d = _orient(n / nn, -float(n @ pts[a]) / nn, up)
-        if up is not None and n @ up < cos_tilt:
-            continue
-        score = int((np.abs(pts @ n + d) < band).sum())
-        if score > best_score:
-            best, best_score = (n, d), score
-    return None if best is None else (*best, best_score)
+    found = fit_plane(pts, band, rng, iterations, None if up is None else (lambda n: abs(n @ up) >= cos_tilt))
+    if found is None:
+        return None
+    n, d = _orient(found[0], found[1], up)
+    return n, d, found[2]
 
 
 def _refine(allp, vflat, n, d, up, shape):
@@ -181,7 +221,9 @@ def estimate_table(
         if walls is None:  # walls beside the table stand on the floor: they are no support
             walls = wall_mask(P, valid & ~inl, n, 0.4, wall_band=0.0).reshape(-1)
         # support: points standing on it, over its surface (x-y within its inliers' bounding box)
-        stand, _ = _standing(P, valid, inl, n, d, walls, lo=0.01, opening=False)
+        # (1 cm, or 3 sigma of the noise where that is more: a far floor's noise does not stand on it;
+        # isolated pixels, the flying pixels of its edges, neither)
+        stand, _ = _standing(P, valid, inl, n, d, walls, lo=np.maximum(3 * depth_sigma(allp[:, 2]), 0.01))
         candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl))
     if not candidates:
         raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
@@ -211,6 +253,7 @@ def estimate_table(
 
 UP_TOLERANCE_DEG = 20.0  # the table is looked for this close to the "up" that find_up found
 CONTACT_HEIGHT = 0.015  # points this close above a support plane touch it (m)
+WALL_AREA = 0.2  # m^2: a flat patch this large is no object's side (a YCB pitcher's is ~0.05)
 
 
 def _plane_axes(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -285,8 +328,9 @@ def wall_mask(
     """(H, W) bool points on large vertical planes (walls, cupboard sides) among ``keep``.
 
     Vertical (normal within 15 degrees of horizontal), its largest connected patch wider than
-    ``min_extent`` and taller than 30 cm, or 1.5 times as wide (the image may show only its foot):
-    larger than any object on a table, so an object's side is not taken for a wall.
+    ``min_extent`` and taller than 30 cm, or 1.5 times as wide (the image may show only its foot),
+    or of ``WALL_AREA`` (width x height, each >= 15 cm): larger than any object on a table, so an
+    object's side is not taken for a wall.
     """
     out = np.zeros(keep.shape, bool)
     seen = np.zeros(keep.size, bool)  # vertical planes examined (walls or objects' sides)
@@ -302,22 +346,10 @@ def wall_mask(
         pick = idx if len(idx) <= 20000 else rng.choice(idx, 20000, replace=False)
         pts = allp[pick]
         band = np.maximum(3 * depth_sigma(pts[:, 2]), 0.006)
-        best, best_score = None, 0
-        for a, b, c in rng.integers(0, len(pts), (300, 3)):
-            n = np.cross(pts[b] - pts[a], pts[c] - pts[a])
-            nn = np.linalg.norm(n)
-            if nn < 1e-9:
-                continue
-            n /= nn
-            if abs(n @ up) > 0.26:  # not vertical (within 15 degrees)
-                continue
-            d = -float(n @ pts[a])
-            score = int((np.abs(pts @ n + d) < band).sum())
-            if score > best_score:
-                best, best_score = (n, d), score
-        if best is None or best_score < 0.05 * len(pts):
+        found = fit_plane(pts, band, rng, 300, lambda n: abs(n @ up) <= 0.26)  # vertical: within 15 degrees
+        if found is None or found[2] < 0.05 * len(pts):
             break
-        n, d = best
+        n, d, _ = found
         inl = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(3 * depth_sigma(allp[:, 2]), 0.006))
         horiz = np.cross(up, n)
         horiz /= max(np.linalg.norm(horiz), 1e-9)
@@ -336,9 +368,14 @@ def wall_mask(
             continue
         width = float(np.subtract(*np.percentile(allp[big] @ horiz, [98, 2])))
         height = float(np.subtract(*np.percentile(allp[big] @ up, [98, 2])))
-        # a wall: wide and tall, or very wide (the image may show only its foot); else an object's
-        # side: set aside, look on
-        if (width >= min_extent and height >= 0.3) or (width >= 1.5 * min_extent and height >= 0.03):
+        # a wall: wide and tall, or very wide (the image may show only its foot), or larger in area
+        # than any object's side (a table seen through a narrow lens); else an object's side: set
+        # aside, look on
+        if (
+            (width >= min_extent and height >= 0.3)
+            or (width >= 1.5 * min_extent and height >= 0.03)
+            or (width * height >= WALL_AREA and min(width, height) >= 0.15)
+        ):
             # a wall's far points scatter with the depth noise: take what is close to its plane and
             # connected to the patch
             near = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(wall_band, 4 * depth_sigma(allp[:, 2])))

@@ -103,15 +103,20 @@ def test_bop_reader_errors(synth_dir, tmp_path):
 
 
 def test_top_down_rolled_realsense_views_with_objects_off_the_plane(tmp_path):
-    """``perch-jax synth --elevation 80-90 --roll 180 --sensor realsense --rest-jitter 8,6``: the
-    written camera looks down within the elevation range, the objects sit off the plane within
-    the jitter, and the table is still found with no hint of "up"."""
+    """``perch-jax synth --elevation 80-90 --roll 180 --sensor realsense --rest-jitter 8,6
+    --resolution 1280x720``: a 1280x720 frame with the D435's intrinsics, the written camera looks
+    down within the elevation range, the objects sit off the plane within the jitter, and the
+    table is still found with no hint of "up"."""
     from perch_jax.cli.main import main
 
     rc = main(["synth", "--out", str(tmp_path), "--scenes", "1", "--models", "demo", "--seed", "5", "--elevation", "80-90",
-               "--roll", "180", "--sensor", "realsense", "--rest-jitter", "8,6", "--objects", "3"])  # fmt: skip
+               "--roll", "180", "--sensor", "realsense", "--rest-jitter", "8,6", "--objects", "3",
+               "--resolution", "1280x720"])  # fmt: skip
     assert rc == 0
     ds = B.BopDataset(tmp_path)
+    cam, _ = ds.camera(1, 0)
+    assert ds.depth(1, 0).shape == (720, 1280) and (cam.width, cam.height) == (1280, 720)
+    assert np.allclose(cam.K, [[922.5, 0, 640], [0, 922.5, 360], [0, 0, 1]])
     T_ct = ds.table(1, 0)
     fwd = np.linalg.inv(T_ct)[:3, 2]  # the optical axis in the table frame
     assert 79.5 <= math.degrees(math.asin(-fwd[2])) <= 90.0
@@ -124,5 +129,11 @@ def test_top_down_rolled_realsense_views_with_objects_off_the_plane(tmp_path):
     assert all(-0.008 - 0.02 <= z <= 0.008 + 1e-6 for z in lowest)  # ... by the lift (tilt adds <= 2 cm below)
     ang, dist, _ = plane_error(estimate_table(ds.observation(1, 0)), T_ct)
     assert ang < 1.0 and dist < 0.003
-    for argv, field in [(["--elevation", "50-95"], "elevation"), (["--roll", "200"], "roll"), (["--rest-jitter", "1"], "rest_jitter")]:
+    for argv, field in [
+        (["--elevation", "50-95"], "elevation"),
+        (["--roll", "200"], "roll"),
+        (["--rest-jitter", "1"], "rest_jitter"),
+        (["--resolution", "1280"], "resolution"),
+        (["--resolution", "20x10"], "resolution"),
+    ]:
         assert main(["synth", "--out", str(tmp_path / "x"), "--scenes", "1", *argv]) == 2, field

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from perch_jax.data.synth import render_scene
+from perch_jax.data.synth import render_scene, sensor_camera
 from perch_jax.errors import InputError
 from perch_jax.geometry.camera import Camera
 from perch_jax.geometry.render import build_meshlets
@@ -25,9 +25,9 @@ from tests.conftest import YCBV_K, plane_error
 # -- support plane ------------------------------------------------------------------------------
 
 
-def tabletop_frame(rng, *, roll=0.0, wall=True, holes=True, elevation=50.0, distance=0.85, noise="kinect"):
+def tabletop_frame(rng, *, roll=0.0, wall=True, holes=True, elevation=50.0, distance=0.85, noise="kinect", cam=None):
     """A rendered table with objects on it, the floor below and a wall beside: (obs, T_ct, object mask)."""
-    cam = Camera(*YCBV_K, 640, 480)
+    cam = cam or Camera(*YCBV_K, 640, 480)
     T_ct = look_at_table(distance, elevation, rng.uniform(0, 360), (0.0, 0.0, 0.0))
     r = math.radians(roll)
     Rr = np.eye(4)
@@ -48,7 +48,7 @@ def tabletop_frame(rng, *, roll=0.0, wall=True, holes=True, elevation=50.0, dist
         z = -m.bounds[0, 2]
         parts.insert(k, (m, trimesh.transformations.translation_matrix([x, y, z])))
     depth, label, _ = render_scene(cam, T_ct, [(build_meshlets(m.vertices, m.faces, False), T) for m, T in parts])
-    depth = apply_noise(depth, noise, rng)
+    depth = apply_noise(depth, noise, rng, fx=cam.fx)
     if holes:  # missing borders and a few blobs of missing depth
         depth[:, :25] = 0
         depth[-15:] = 0
@@ -84,6 +84,16 @@ def test_plane_is_recovered_within_1_degree_and_3_mm(roll, wall, elevation):
     R = t.camera_from_table[:3, :3]
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0
     assert t.height(np.zeros(3)) > 0
+
+
+def test_wide_top_down_realsense_view_takes_the_table_not_the_far_floor():
+    """Straight down through a wide 1280x720 RealSense lens the floor shows all round the table,
+    1.7 m away, where the depth noise (and the flying pixels of the table's edge) reach more than
+    1 cm above it: that is not something standing on the floor, and the table is found."""
+    rng = np.random.default_rng(5)
+    obs, T_ct, _ = tabletop_frame(rng, wall=False, elevation=88, distance=1.0, noise="realsense", cam=sensor_camera("realsense", 1280, 720))
+    ang, dist, _ = plane_error(estimate_table(obs), T_ct)
+    assert ang < 1.0 and dist < 0.003, (ang, dist)
 
 
 def test_up_hint_keeps_the_search_near_it():
