@@ -1,7 +1,7 @@
 """Real frames (``../shared/real``): estimate every frame, then say per object what went wrong.
 
     python benchmarks/real_frames.py [--real ../shared/real] [--time-limit 60] [--json out.json]
-        [--config JSON] [--warmup DIR]
+        [--config JSON] [--warmup DIR] [--datasets lmo,ycbv]
 
 Per ground-truth object: its visible fraction (BOP 2019 rule: the object rendered alone, its
 pixels where the measured depth is missing or no more than 15 mm in front of it), found or not,
@@ -117,6 +117,7 @@ def main() -> int:
     p.add_argument("--method", default="cperch")
     p.add_argument("--json")
     p.add_argument("--config", default="{}", help="JSON of EstimatorConfig fields, e.g. '{\"max_lift\": 0.015}'")
+    p.add_argument("--datasets", help="only these subfolders of --real, comma-separated (e.g. lmo)")
     p.add_argument("--warmup", help="first estimate every image of this other BOP dataset (e.g. perch-jax synth's), untimed")
     a = p.parse_args()
     root = pathlib.Path(a.real)
@@ -132,7 +133,8 @@ def main() -> int:
                 estimate_image(w, s, i, [g.obj_id for g in w.ground_truth(s, i)], cfg)
         say(f"warm-up on {a.warmup}: {time.perf_counter() - t0:.0f} s")
     out = []
-    for sub in sorted(d for d in root.iterdir() if (d / "models").is_dir()):
+    only = set(a.datasets.split(",")) if a.datasets else None
+    for sub in sorted(d for d in root.iterdir() if (d / "models").is_dir() and (only is None or d.name in only)):
         ds = BopDataset(sub)
         for s in ds.scene_ids():
             for i in ds.image_ids(s):

@@ -17,6 +17,13 @@ def add_parser(sub) -> None:
     s.add_argument("--sensor", "--noise", dest="noise", default="kinect", help="sensor noise model: kinect, realsense or none")
     s.add_argument("--elevation", default="15-40", help="camera elevation above the table, degrees, MIN-MAX (up to 90: straight down)")
     s.add_argument("--resolution", default="640x480", help="image size WIDTHxHEIGHT (default 640x480; e.g. 1280x720)")
+    s.add_argument("--distance", default="0.6-1.0", help="camera distance to the objects, m, MIN-MAX (default 0.6-1.0)")
+    s.add_argument(
+        "--depth-bias",
+        type=float,
+        default=0.0,
+        help="systematic depth error, mm at 1 m: surfaces appear 0.5-1x this far behind (default 0)",
+    )
     s.add_argument("--roll", type=float, default=8.0, help="camera roll, degrees: drawn from [-ROLL, ROLL] (up to 180)")
     s.add_argument("--rest-jitter", default="0,0", help="LIFT_MM,TILT_DEG: objects sit up to this far off the table plane (default 0,0)")
     s.add_argument("--models", default="auto", help="ycbv, demo, auto (ycbv when present) or a folder of meshes")
@@ -54,6 +61,8 @@ def run(args) -> int:
     cfg = SynthConfig(
         width=width,
         height=height,
+        distance=_range(args.distance, "distance", 0.3, 3.0),
+        depth_bias_mm=args.depth_bias,
         scenes=args.scenes,
         objects=tuple(int(x) for x in args.objects.split("-")) if "-" in args.objects else (int(args.objects),) * 2,
         clutter=tuple(int(x) for x in args.clutter.split("-")) if "-" in args.clutter else (int(args.clutter),) * 2,

@@ -98,6 +98,8 @@ class SynthConfig:
     # its origin. 0, 0 (the default) keeps the datasets of earlier versions.
     rest_lift_mm: float = 0.0
     rest_tilt_deg: float = 0.0
+    # Systematic depth error (noise.depth_bias): surfaces appear up to this far behind (mm at 1 m).
+    depth_bias_mm: float = 0.0
 
 
 @dataclasses.dataclass
@@ -292,6 +294,10 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
         raise InputError("noise", f"unknown sensor {config.sensor!r}; use one of {', '.join(SENSORS)}")
     if config.scenes < 1:
         raise InputError("scenes", "must be at least 1")
+    if not (0.3 <= config.distance[0] <= config.distance[1] <= 3.0):
+        raise InputError("distance", f"expected 0.3 <= MIN <= MAX <= 3 (m), got {config.distance}")
+    if not 0 <= config.depth_bias_mm <= 50:
+        raise InputError("depth_bias", f"must be between 0 and 50 mm, got {config.depth_bias_mm}")
     if not (64 <= config.width <= 4096 and 48 <= config.height <= 4096):
         raise InputError("resolution", f"expected 64-4096 x 48-4096 pixels, got {config.width}x{config.height}")
     lo, hi = config.objects
@@ -382,7 +388,7 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
             room.append((w, Tw))
         parts = [(it.meshlets, T) for it, T in zip(items, poses)] + [(build_meshlets(m.vertices, m.faces, False), T) for m, T in room]
         clean, label, alone = render_scene(cam, T_ct, parts)
-        noisy = apply_noise(clean, config.sensor, rng, fx=cam.fx)
+        noisy = apply_noise(clean, config.sensor, rng, fx=cam.fx, bias_mm=config.depth_bias_mm)
         sdir = out / "test" / f"{s:06d}"
         (sdir / "depth").mkdir(parents=True, exist_ok=True)
         write_depth_png(sdir / "depth" / "000000.png", noisy, 0.1)

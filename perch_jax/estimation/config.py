@@ -74,7 +74,15 @@ class EstimatorConfig:
     (measured there: the same objects found, set-up halved), else all (BENCHMARKS.md).
     scoring_width: the width of the image hypotheses are generated and culled at;
     search_width: the width the search scores at (the root cull's survivors are rendered again
-    there); None: scoring_width. stack_on_tops: also hypothesise objects resting on observed
+    there); None: scoring_width; "auto" (default): doubled from scoring_width (up to 640) until
+    the smallest model covers about 200 pixels at the objects' median depth
+    (problem.auto_search_width). cull_width: the width every hypothesis is rendered and scored
+    at for the root cull (its survivors are rendered again at the search's width); None:
+    scoring_width; "auto" (default): the coarsest of 40 x 2^k up to scoring_width where the
+    smallest model covers about 50 pixels (problem.auto_cull_width): rendering every hypothesis
+    is most of set-up when objects are large in the image. Both defaults chosen on the real
+    frames and both synthetic sets together (BENCHMARKS.md "adaptive image widths").
+    stack_on_tops: also hypothesise objects resting on observed
     horizontal tops (another object's lid or box top), and test collisions in 3-D. Off by
     default: on the 10 synthetic side views (nothing stacked) it measured 0.857 against 0.943,
     and on the real frames the search does not yet find the stacked scene it makes possible.
@@ -109,7 +117,8 @@ class EstimatorConfig:
     max_tilt_deg: float = 10.0
     root_keep: int | None = 300
     pre_render_keep: int | str | None = "auto"
-    search_width: int | None = None
+    search_width: int | str | None = "auto"
+    cull_width: int | str | None = "auto"
     stack_on_tops: bool = False
 
     def validate(self) -> None:
@@ -132,10 +141,13 @@ class EstimatorConfig:
         p = self.pre_render_keep
         if not (p is None or p == "auto" or (isinstance(p, int) and not isinstance(p, bool) and p >= 1)):
             raise InputError("pre_render_keep", f"must be a whole number >= 1, 'auto' or None, got {p!r}")
-        for f in ("scoring_width", "search_width"):
+        for f in ("scoring_width", "search_width", "cull_width"):
             v = getattr(self, f)
+            if f != "scoring_width" and v == "auto":
+                continue
             if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):
-                raise InputError(f, f"must be a whole number of pixels between 16 and 4096, got {v!r}")
+                also = ' or "auto"' if f != "scoring_width" else ""
+                raise InputError(f, f"must be a whole number of pixels between 16 and 4096{also}, got {v!r}")
         if self.method == "d2p" and not self.detections:
             raise InputError("detections", "D2P needs detections (label, box, confidence)")
 

@@ -6,8 +6,10 @@ observation in one batch (the scorer's planar ICP), those that found no observed
 onto are dropped, and of each group that converged to the same place the best-supported one is
 kept. The survivors are rendered once, as a scorer candidate set per model, and scored alone
 against the frame (the root's successors): per model the ``root_keep`` cheapest and the
-``root_keep`` best-fitting on their unhidden part stay (:func:`best_at_root`). The scene tree
-then composes those memoised renders with each parent's depth.
+``root_keep`` best-fitting on their unhidden part stay (:func:`best_at_root`). With a
+``cull_width`` coarser than the scoring width that rendering and scoring happen on a coarser
+image, and only the survivors are rendered at the search's. The scene tree then composes those
+memoised renders with each parent's depth.
 
 Every hypothesis has a global id (gid); each model also gets one "not found" placement, so the
 search can always complete a scene.
@@ -278,7 +280,17 @@ def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
 
 
 def build_hypotheses(
-    scorer, scene: str, models: dict, cfg, region, T_ct: np.ndarray, cloud: np.ndarray, say, t0: float, search_scene: str | None = None
+    scorer,
+    scene: str,
+    models: dict,
+    cfg,
+    region,
+    T_ct: np.ndarray,
+    cloud: np.ndarray,
+    say,
+    t0: float,
+    search_scene: str | None = None,
+    cull_scene: str | None = None,
 ) -> Hypotheses:
     """Generate, refine and render every model's hypotheses (see the module docstring).
 
@@ -290,6 +302,9 @@ def build_hypotheses(
       say, t0: progress callback and the estimate's start time (for its messages).
       search_scene: the same frame at the search's scoring resolution, if it differs from
         ``scene``'s: the root cull's survivors are rendered again there.
+      cull_scene: the same frame at a coarser resolution, where every hypothesis is rendered and
+        scored for the root cull (``search_scene`` must then be given: the survivors are
+        rendered again there); None: ``scene``.
     """
     x0, x1, y0, y1 = region
     xs = np.arange(x0, x1 + 1e-9, cfg.grid_step)
@@ -323,7 +338,7 @@ def build_hypotheses(
         if cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
             Tt, X, Y, A, hulls = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls)
         Tc = T_ct @ Tt
-        cid = scorer.add_candidates(scene, name, Tc)
+        cid = scorer.add_candidates(cull_scene or scene, name, Tc)
         if cfg.root_keep is not None and len(X) > cfg.root_keep:
             kept = best_at_root(scorer, cid, cfg)
             cid_all, cid = cid, scorer.subset_candidates(cid, kept)

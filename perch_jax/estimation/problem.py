@@ -88,6 +88,36 @@ def check_up(up) -> np.ndarray:
     return u / np.linalg.norm(u)
 
 
+MIN_OBJECT_PIXELS = 200  # search_width "auto": the smallest model should cover this many pixels
+
+
+def auto_width(cam: Camera, models: list[ObjectModel], depth: np.ndarray, start: int, limit: int, target: float = MIN_OBJECT_PIXELS) -> int:
+    """The coarsest width of ``start`` x 2^k (at most ``limit`` and the image's width) at which the
+    smallest model, at the median depth of the (H, W) object points, covers about ``target``
+    pixels: its mean bounding-box face area (a, b, c the box's sides: (ab + bc + ca) / 3) times
+    (f / z)^2, f the focal length at that width."""
+    z = float(np.median(depth[depth > 0]))
+    area = min((lambda e: (e[0] * e[1] + e[1] * e[2] + e[2] * e[0]) / 3)(np.sort(m.mesh.extents)) for m in models)
+    width = start
+    while width * 2 <= min(limit, cam.width):
+        f = cam.fx / scoring_factor(cam, width)
+        if area * (f / z) ** 2 >= target:
+            break
+        width *= 2
+    return width
+
+
+def auto_search_width(cam: Camera, models: list[ObjectModel], depth: np.ndarray, scoring_width: int, limit: int = 640) -> int:
+    """search_width "auto": :func:`auto_width` from ``scoring_width`` up, for MIN_OBJECT_PIXELS."""
+    return auto_width(cam, models, depth, scoring_width, limit)
+
+
+def auto_cull_width(cam: Camera, models: list[ObjectModel], depth: np.ndarray, scoring_width: int) -> int:
+    """cull_width "auto": :func:`auto_width` from 40 px up to ``scoring_width``, for a quarter of
+    MIN_OBJECT_PIXELS (a coarse image ranks the hypotheses of large objects as well)."""
+    return auto_width(cam, models, depth, 40, scoring_width, MIN_OBJECT_PIXELS / 4)
+
+
 def set_up(
     observation: Observation,
     objects,
@@ -134,11 +164,35 @@ def set_up(
     sc = scorer.scene(scene)
     cam = pre.observation.camera
     fine = None
-    if config.search_width is not None and scoring_factor(cam, config.search_width) != scoring_factor(cam, config.scoring_width):
-        fine = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.search_width)
+    width = config.search_width
+    if width == "auto":
+        width = auto_search_width(cam, list(unique.values()), pre.observation.depth, config.scoring_width)
+        say(f"search width {width} px (objects of about {MIN_OBJECT_PIXELS} pixels or more)")
+    if width is not None and scoring_factor(cam, width) != scoring_factor(cam, config.scoring_width):
+        fine = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=width)
+    coarse = None
+    width = config.cull_width
+    if width == "auto":
+        width = auto_cull_width(cam, list(unique.values()), pre.observation.depth, config.scoring_width)
+    if width is not None and scoring_factor(cam, width) != scoring_factor(cam, config.scoring_width):
+        coarse = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=width)
     pts = sc.camera.backproject(sc.depth)[sc.depth > 0]
     cloud = ObservedCloud(to_table(T_tc, pts))
-    hyp = build_hypotheses(scorer, scene, unique, config, pre.region, T_ct, cloud.points, say, t0, search_scene=fine)
+    hyp = build_hypotheses(
+        scorer,
+        scene,
+        unique,
+        config,
+        pre.region,
+        T_ct,
+        cloud.points,
+        say,
+        t0,
+        search_scene=fine or (scene if coarse else None),
+        cull_scene=coarse,
+    )
+    if coarse is not None:
+        scorer.drop_scene(coarse)
     if fine is not None:  # the search scores at the finer resolution
         scorer.drop_scene(scene)
         scene, sc = fine, scorer.scene(fine)

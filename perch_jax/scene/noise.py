@@ -67,11 +67,26 @@ def _shadows(depth: np.ndarray, fb: float, max_px: int = 40) -> np.ndarray:
     return out
 
 
-def apply_noise(depth: np.ndarray, sensor: SensorModel | str, rng: np.random.Generator, fx: float | None = None) -> np.ndarray:
-    """(H, W) metres (0 = missing) -> a noisy copy, float32. ``fx`` (pixels) sizes stereo shadows."""
+def depth_bias(shape: tuple[int, int], depth: np.ndarray, bias_mm: float, rng: np.random.Generator, cells: int = 4) -> np.ndarray:
+    """(H, W) metres to add to ``depth``: a systematic error that puts surfaces behind where they
+    are, as the real frames show (LM-O's depth 3-6 mm behind the annotated surfaces at ~1 m):
+    z^2 x bias x (0.5 + 0.5 s), s in [0, 1] a smooth random field (a ``cells`` x ``cells`` grid,
+    interpolated), so between half and all of ``bias_mm`` at 1 m, growing with z^2 like the noise."""
+    coarse = rng.random((cells, cells))
+    s = ndimage.zoom(coarse, (shape[0] / cells, shape[1] / cells), order=1, mode="nearest")[: shape[0], : shape[1]]
+    return np.asarray(depth, np.float64) ** 2 * (bias_mm / 1000.0) * (0.5 + 0.5 * np.clip(s, 0, 1))
+
+
+def apply_noise(
+    depth: np.ndarray, sensor: SensorModel | str, rng: np.random.Generator, fx: float | None = None, bias_mm: float = 0.0
+) -> np.ndarray:
+    """(H, W) metres (0 = missing) -> a noisy copy, float32. ``fx`` (pixels) sizes stereo shadows;
+    ``bias_mm`` > 0 adds :func:`depth_bias` (before the other effects)."""
     s = SENSORS[sensor] if isinstance(sensor, str) else sensor
     d = np.asarray(depth, np.float64).copy()
     valid = d > 0
+    if bias_mm:
+        d = np.where(valid, d + depth_bias(d.shape, d, bias_mm, rng), 0)
     jump = np.zeros(d.shape, bool)
     if s.edge_drop or s.flying:
         pad = np.pad(np.where(valid, depth, np.inf), 1, mode="edge")

@@ -135,5 +135,7 @@ def test_top_down_rolled_realsense_views_with_objects_off_the_plane(tmp_path):
         (["--rest-jitter", "1"], "rest_jitter"),
         (["--resolution", "1280"], "resolution"),
         (["--resolution", "20x10"], "resolution"),
+        (["--distance", "0.1-0.5"], "distance"),
+        (["--depth-bias", "-1"], "depth_bias"),
     ]:
         assert main(["synth", "--out", str(tmp_path / "x"), "--scenes", "1", *argv]) == 2, field

@@ -17,6 +17,7 @@ from perch_jax.data import metrics as M
 from perch_jax.data.bop import BopDataset, read_results
 from perch_jax.data.evaluate import model_points
 from perch_jax.errors import InputError
+from perch_jax.geometry.camera import Camera
 
 
 @pytest.fixture(scope="module")
@@ -277,12 +278,14 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
     assert EstimatorConfig(time_limit=60, pre_render_keep=70).pre_render_budget == 70
 
 
-def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene):
+@pytest.mark.parametrize("cull_width", [None, 80])
+def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene, cull_width):
     """With the default ``root_keep`` each model keeps at most 2 x root_keep hypotheses, all of
     them hypotheses of the uncut set, and for each ground-truth object (the partly hidden ones
-    included) one within ADD-S 0.1 d survives. (Here the only right hypotheses of the most hidden
-    object rank about 200th alone, cost 1.4 at the grid pose: the search's lazy ICP makes them
-    good; a root_keep of 15 loses them.)"""
+    included) one within ADD-S 0.1 d survives, also when the cull renders and scores at half the
+    width (``cull_width`` 80). (Here the only right hypotheses of the most hidden object rank
+    about 200th alone, cost 1.4 at the grid pose: the search's lazy ICP makes them good; a
+    root_keep of 15 loses them.)"""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.problem import set_up
 
@@ -290,7 +293,7 @@ def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene):
     objs = [models[g.obj_id] for g in gts]
     info = ds.models_info()
     full = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None))
-    cut = set_up(ds.observation(1, 0), objs, EstimatorConfig())
+    cut = set_up(ds.observation(1, 0), objs, EstimatorConfig(cull_width=cull_width))
     k = EstimatorConfig().root_keep
     assert sum(c["n"] for c in full.hyp.cand.values()) > 3 * 2 * k  # the cut is not vacuous
     for g in gts:
@@ -304,17 +307,20 @@ def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene):
         assert err < 0.1 and err_kept < 0.1, (name, err, err_kept)  # a right hypothesis exists, and one survives the cut
 
 
-def test_search_width_scores_the_survivors_at_the_finer_resolution(scene):
-    """With ``search_width`` the search's scene is the finer one, and the survivors' renders there
-    count what fresh renders at that resolution do."""
+@pytest.mark.parametrize("search_width, cull_width", [(320, None), (None, 80), (320, 80)])
+def test_search_width_scores_the_survivors_at_the_finer_resolution(scene, search_width, cull_width):
+    """With ``search_width`` the search's scene is the finer one, with ``cull_width`` the cull's
+    the coarser one; either way the survivors' renders in the search's scene count what fresh
+    renders at that resolution do."""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.problem import set_up
     from perch_jax.scoring.scorer import ScoreRequest
 
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts]
-    p = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=10, search_width=320))
-    assert p.cam.width == 320 and p.scorer.scoring_camera(p.scene).width == 320
+    p = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=10, search_width=search_width, cull_width=cull_width))
+    width = search_width or 160
+    assert p.cam.width == width and p.scorer.scoring_camera(p.scene).width == width
     for name, c in p.hyp.cand.items():
         got = p.scorer.score_candidates(c["cid"], (), clutter=True).counts
         ref = p.scorer.score(ScoreRequest(p.scene, name, c["camera"], clutter=True)).counts
@@ -322,6 +328,40 @@ def test_search_width_scores_the_survivors_at_the_finer_resolution(scene):
             assert np.array_equal(got[k], ref[k]), (name, k)
     with pytest.raises(InputError, match="search_width"):
         set_up(ds.observation(1, 0), objs, EstimatorConfig(search_width=7))
+
+
+def test_auto_search_width_is_finer_for_smaller_objects(demo_models):
+    """search_width "auto": the further the objects (the smaller in the image), the finer the
+    search's image, capped at 640 and the image width. The pixel count it goes by is an estimate
+    (the mean face of the model's bounding box): the smallest model rendered at that depth covers
+    at least half of MIN_OBJECT_PIXELS at the chosen width, and at half that width (where the
+    estimate said too few) fewer than twice MIN_OBJECT_PIXELS."""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import MIN_OBJECT_PIXELS, auto_search_width
+    from perch_jax.geometry.render import render_full
+    from perch_jax.scene.observation import scoring_factor
+
+    cam = Camera(600.0, 600.0, 319.5, 239.5, 640, 480)
+    models = list(demo_models.values())
+    small = min(models, key=lambda m: np.prod(m.mesh.extents))
+    widths = []
+    for z in (0.4, 0.8, 1.6, 3.2, 6.4):
+        w = auto_search_width(cam, models, np.full((480, 640), z), 160)
+        widths.append(w)
+        T = small.resting.transforms[0].copy()
+        T[:3, 3] += [0, 0, z]
+        pixels = lambda width, T=T: int(
+            (render_full(small.render.meshlets, T[None], cam.downsampled(scoring_factor(cam, width)))[0] > 0).sum()
+        )
+        if w < 640:
+            assert pixels(w) >= MIN_OBJECT_PIXELS / 2, (z, w)
+        if w > 160:
+            assert pixels(w // 2) < 2 * MIN_OBJECT_PIXELS, (z, w)
+    assert widths == sorted(widths) and widths[0] == 160 and widths[-1] == 640, widths
+    assert auto_search_width(Camera(600.0, 600.0, 159.5, 119.5, 320, 240), models, np.full((240, 320), 6.4), 160) == 320
+    EstimatorConfig(search_width="auto").validate()
+    with pytest.raises(InputError, match="search_width"):
+        EstimatorConfig(search_width="fine").validate()
 
 
 def test_no_successor_is_a_hidden_guess(scene, demo_models, camera):

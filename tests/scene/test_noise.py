@@ -59,3 +59,16 @@ def test_a_one_pixel_wide_line_is_a_surface():
     d = np.full((100, 100), 1.0)
     d[20:80, 50] = 0.7
     assert not flying_pixels(d, FX)[21:79, 50].any()
+
+
+def test_depth_bias_puts_surfaces_behind_by_half_to_all_of_it_growing_with_z_squared():
+    """``--depth-bias 6``: surfaces 3-6 mm behind at 1 m (LM-O's measured depth against its
+    annotation), 12-24 mm at 2 m; smooth (no step between neighbours above 0.1 mm), missing stays missing."""
+    d, _ = plate_frame(z_near=1.0, z_far=2.0)
+    d[:10] = 0
+    out = apply_noise(d, SensorModel(**OFF), np.random.default_rng(3), bias_mm=6.0).astype(np.float64)
+    extra = (out - d)[d > 0] / d[d > 0] ** 2
+    assert extra.min() >= 0.003 - 1e-6 and extra.max() <= 0.006 + 1e-6 and extra.max() - extra.min() > 0.001
+    assert (out[:10] == 0).all()
+    smooth = np.where(d > 0, out - d, np.nan) / np.where(d > 0, d**2, np.nan)
+    assert np.nanmax(np.abs(np.diff(smooth[10:], axis=1))) < 1e-4
