@@ -220,10 +220,12 @@ def estimate_table(
             continue
         if walls is None:  # walls beside the table stand on the floor: they are no support
             walls = wall_mask(P, valid & ~inl, n, 0.4, wall_band=0.0).reshape(-1)
-        # support: points standing on it, over its surface (x-y within its inliers' bounding box)
-        # (1 cm, or 3 sigma of the noise where that is more: a far floor's noise does not stand on it;
-        # isolated pixels, the flying pixels of its edges, neither)
-        stand, _ = _standing(P, valid, inl, n, d, walls, lo=np.maximum(3 * depth_sigma(allp[:, 2]), 0.01))
+        # support: points standing on it, over its surface (x-y within its inliers' bounding box),
+        # higher than 1 cm, 3 sigma of the noise model and 4 x the plane's own measured residual
+        # (a far floor's noise, and its pieces the table cuts off, do not stand on it; isolated
+        # pixels, the flying pixels of its edges, neither)
+        rms = float(np.sqrt(np.mean((allp[inl.reshape(-1)] @ n + d) ** 2)))
+        stand, _ = _standing(P, valid, inl, n, d, walls, lo=np.maximum(3 * depth_sigma(allp[:, 2]), max(0.01, 4 * rms)))
         candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl))
     if not candidates:
         raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
@@ -327,7 +329,7 @@ def wall_mask(
 ) -> np.ndarray:
     """(H, W) bool points on large vertical planes (walls, cupboard sides) among ``keep``.
 
-    Vertical (normal within 15 degrees of horizontal), its largest connected patch wider than
+    Vertical (normal within 15 degrees of horizontal), a connected patch of it wider than
     ``min_extent`` and taller than 30 cm, or 1.5 times as wide (the image may show only its foot),
     or of ``WALL_AREA`` (width x height, each >= 15 cm): larger than any object on a table, so an
     object's side is not taken for a wall.
@@ -354,34 +356,40 @@ def wall_mask(
         horiz = np.cross(up, n)
         horiz /= max(np.linalg.norm(horiz), 1e-9)
         seen |= inl
-        # Measured on the largest connected patch of inliers: a plane that slices through several
-        # objects has many small patches, a wall one large one. Extents between the 2nd and 98th
-        # percentiles, so that stray points do not make a patch look wide.
+        # Measured per connected patch of inliers, the largest first: a plane that slices through
+        # several objects has many small patches, a wall large ones (a table in front of it may
+        # cut it in two: each piece is tested). Extents between the 2nd and 98th percentiles, so
+        # that stray points do not make a patch look wide.
         lab, n_lab = ndimage.label(
             ndimage.binary_closing(inl.reshape(keep.shape), np.ones((3, 3))) & inl.reshape(keep.shape), np.ones((3, 3))
         )
         if n_lab == 0:
             continue
         sizes = np.bincount(lab.reshape(-1))[1:]
-        big = (lab == 1 + int(np.argmax(sizes))).reshape(-1)
-        if big.sum() < 10:
-            continue
-        width = float(np.subtract(*np.percentile(allp[big] @ horiz, [98, 2])))
-        height = float(np.subtract(*np.percentile(allp[big] @ up, [98, 2])))
-        # a wall: wide and tall, or very wide (the image may show only its foot), or larger in area
-        # than any object's side (a table seen through a narrow lens); else an object's side: set
-        # aside, look on
-        if (
-            (width >= min_extent and height >= 0.3)
-            or (width >= 1.5 * min_extent and height >= 0.03)
-            or (width * height >= WALL_AREA and min(width, height) >= 0.15)
-        ):
-            # a wall's far points scatter with the depth noise: take what is close to its plane and
-            # connected to the patch
-            near = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(wall_band, 4 * depth_sigma(allp[:, 2])))
-            nl, _ = ndimage.label(near.reshape(keep.shape), np.ones((3, 3)))
-            ids = np.unique(nl.reshape(-1)[big & near])
-            near &= np.isin(nl.reshape(-1), ids[ids > 0])
-            out |= near.reshape(keep.shape)
-            seen |= near
+        flat = lab.reshape(-1)
+        near = None
+        for k in np.argsort(-sizes)[:4]:
+            if sizes[k] < max(10, 0.05 * sizes.max()):
+                break
+            big = flat == k + 1
+            width = float(np.subtract(*np.percentile(allp[big] @ horiz, [98, 2])))
+            height = float(np.subtract(*np.percentile(allp[big] @ up, [98, 2])))
+            # a wall: wide and tall, or very wide (the image may show only its foot), or larger in
+            # area than any object's side (a table seen through a narrow lens); else an object's
+            # side: set aside, look on
+            if not (
+                (width >= min_extent and height >= 0.3)
+                or (width >= 1.5 * min_extent and height >= 0.03)
+                or (width * height >= WALL_AREA and min(width, height) >= 0.15)
+            ):
+                continue
+            if near is None:
+                # a wall's far points scatter with the depth noise: take what is close to its plane
+                # and connected to a wall-sized patch
+                near = keep.reshape(-1) & (np.abs(allp @ n + d) < np.maximum(wall_band, 4 * depth_sigma(allp[:, 2])))
+                nl = ndimage.label(near.reshape(keep.shape), np.ones((3, 3)))[0].reshape(-1)
+            ids = np.unique(nl[big & near])
+            part = near & np.isin(nl, ids[ids > 0])
+            out |= part.reshape(keep.shape)
+            seen |= part
     return out
