@@ -11,6 +11,7 @@ import pytest
 from perch_jax.data import bop as B
 from perch_jax.data.synth import SynthConfig, generate, place
 from perch_jax.errors import InputError, NotFoundError
+from perch_jax.geometry.models import find_ycbv
 from perch_jax.scene.support import estimate_table
 from tests.conftest import plane_error
 
@@ -139,3 +140,20 @@ def test_top_down_rolled_realsense_views_with_objects_off_the_plane(tmp_path):
         (["--depth-bias", "-1"], "depth_bias"),
     ]:
         assert main(["synth", "--out", str(tmp_path / "x"), "--scenes", "1", *argv]) == 2, field
+
+
+@pytest.mark.skipif(find_ycbv() is None, reason="needs ../shared/ycbv")
+def test_top_down_wide_view_of_a_wall_cut_in_two_by_the_table(tmp_path):
+    """Scene 4 of ``perch-jax synth --seed 11 --elevation 55-90 --roll 180 --sensor realsense
+    --resolution 1280x720`` (the 1280x720 benchmark set): from above, the table hides the middle
+    of the wall behind it, and the wall's far piece, standing on the floor, once made the floor
+    the "table" (every object then reported not found). Each wall-sized piece of a vertical plane
+    is now a wall: the table is found."""
+    from perch_jax.cli.main import main
+
+    argv = ["synth", "--out", str(tmp_path), "--scenes", "4", "--models", "ycbv", "--seed", "11", "--elevation", "55-90",
+            "--roll", "180", "--sensor", "realsense", "--resolution", "1280x720"]  # fmt: skip
+    assert main(argv) == 0
+    ds = B.BopDataset(tmp_path)
+    ang, dist, _ = plane_error(estimate_table(ds.observation(4, 0)), ds.table(4, 0))
+    assert ang < 1.0 and dist < 0.003, (ang, dist)
