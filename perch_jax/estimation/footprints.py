@@ -82,3 +82,11 @@ def colliding(hulls: np.ndarray, centres: np.ndarray, radii: np.ndarray, placed:
         if near.size:
             out[near] |= overlaps(hulls[near], poly, tol)
     return out
+
+
+def moved_hulls(hulls, X, Y, dx, dy, dth):
+    """Footprints (N, V, 2) of hypotheses at (X, Y) turned by dth about their origin and moved by (dx, dy)."""
+    cs, sn = np.cos(dth), np.sin(dth)
+    rel = hulls - np.stack([X, Y], 1)[:, None, :]
+    turned = np.stack([cs[:, None] * rel[..., 0] - sn[:, None] * rel[..., 1], sn[:, None] * rel[..., 0] + cs[:, None] * rel[..., 1]], -1)
+    return turned + np.stack([X + dx, Y + dy], 1)[:, None, :]

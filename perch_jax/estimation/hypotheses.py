@@ -28,6 +28,7 @@ from scipy.spatial.transform import Rotation
 
 from perch_jax.errors import InputError
 from perch_jax.estimation.footprints import hulls as footprint_hulls
+from perch_jax.estimation.footprints import moved_hulls
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.geometry.volume import sample_surface
 from perch_jax.scene.table import table_poses
@@ -187,14 +188,6 @@ def _best_per_rest(rests: np.ndarray, score: np.ndarray, budget: float) -> np.nd
     return np.sort(np.concatenate(parts))
 
 
-def _move_hulls(hulls, X, Y, dx, dy, dth):
-    """Footprints (N, V, 2) of hypotheses at (X, Y) turned by dth about their origin and moved by (dx, dy)."""
-    cs, sn = np.cos(dth), np.sin(dth)
-    rel = hulls - np.stack([X, Y], 1)[:, None, :]
-    turned = np.stack([cs[:, None] * rel[..., 0] - sn[:, None] * rel[..., 1], sn[:, None] * rel[..., 0] + cs[:, None] * rel[..., 1]], -1)
-    return turned + np.stack([X + dx, Y + dy], 1)[:, None, :]
-
-
 def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Z):
     """Refine every grid hypothesis against the observation (Sec. 3.6.2), batched; drop those that
     found no observed surface to lock onto; keep one of each group that converged to the same place."""
@@ -210,7 +203,7 @@ def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Z):
     rests, X, Y, A, hulls, motion, matches, Z = (v[alive] for v in (rests, X, Y, A, hulls, motion, matches, Z))
     moved = matches >= 10
     dx, dy, dth = (np.where(moved, motion[:, k], 0.0) for k in range(3))
-    hulls = _move_hulls(hulls, X, Y, dx, dy, dth)
+    hulls = moved_hulls(hulls, X, Y, dx, dy, dth)
     X, Y, A = X + dx, Y + dy, A + dth
     key = np.stack(
         [
@@ -257,7 +250,7 @@ def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
     out[:, :3, :3] = Rotation.from_rotvec(motion[:, :3]).as_matrix() @ Tt[:, :3, :3]
     out[:, :3, 3] = Tt[:, :3, 3] + motion[:, 3:]
     dx, dy, dth = motion[:, 3], motion[:, 4], motion[:, 2]
-    return out, X + dx, Y + dy, A + dth, _move_hulls(hulls, X, Y, dx, dy, dth)
+    return out, X + dx, Y + dy, A + dth, moved_hulls(hulls, X, Y, dx, dy, dth)
 
 
 def best_at_root(scorer, cid: str, cfg) -> np.ndarray:

@@ -163,21 +163,26 @@ def set_up(
     scene = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.scoring_width)
     sc = scorer.scene(scene)
     cam = pre.observation.camera
-    fine = None
+    shapes = list(unique.values())
+
+    def scene_at(width):
+        """The frame registered again at ``width``, or None where it would equal ``scene``."""
+        if width is None or scoring_factor(cam, width) == scoring_factor(cam, config.scoring_width):
+            return None
+        return scorer.add_scene(pre.observation, delta=config.delta, scoring_width=width)
+
     width = config.search_width
     if width == "auto":
-        width = auto_search_width(cam, list(unique.values()), pre.observation.depth, config.scoring_width)
+        width = auto_search_width(cam, shapes, pre.observation.depth, config.scoring_width)
         say(f"search width {width} px (objects of about {MIN_OBJECT_PIXELS} pixels or more)")
-    if width is not None and scoring_factor(cam, width) != scoring_factor(cam, config.scoring_width):
-        fine = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=width)
-    coarse = None
+    fine = scene_at(width)
     width = config.cull_width
-    if width == "auto":
-        width = auto_cull_width(cam, list(unique.values()), pre.observation.depth, config.scoring_width)
-    if width is not None and scoring_factor(cam, width) != scoring_factor(cam, config.scoring_width):
-        coarse = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=width)
-    pts = sc.camera.backproject(sc.depth)[sc.depth > 0]
-    cloud = ObservedCloud(to_table(T_tc, pts))
+    coarse = scene_at(auto_cull_width(cam, shapes, pre.observation.depth, config.scoring_width) if width == "auto" else width)
+
+    def cloud_of(s):  # the scene's observed points, table frame
+        return ObservedCloud(to_table(T_tc, s.camera.backproject(s.depth)[s.depth > 0]))
+
+    cloud = cloud_of(sc)
     hyp = build_hypotheses(
         scorer,
         scene,
@@ -196,7 +201,7 @@ def set_up(
     if fine is not None:  # the search scores at the finer resolution
         scorer.drop_scene(scene)
         scene, sc = fine, scorer.scene(fine)
-        cloud = ObservedCloud(to_table(T_tc, sc.camera.backproject(sc.depth)[sc.depth > 0]))
+        cloud = cloud_of(sc)
     counts = Counter(m.name for m in models)
     return Problem(
         config, say, t0, models, counts, unique, len(models), pre, T_ct, T_tc, scorer, scene, sc.camera, sc.n_observed, cloud, hyp

@@ -22,7 +22,7 @@ from collections import Counter
 import numpy as np
 
 from perch_jax.estimation import memo
-from perch_jax.estimation.footprints import colliding
+from perch_jax.estimation.footprints import colliding, moved_hulls
 from perch_jax.estimation.icp import apply_3dof, icp_3dof
 from perch_jax.estimation.keys import key_of
 from perch_jax.estimation.problem import Problem
@@ -124,9 +124,8 @@ class SceneTree:
             else:
                 dx, dy = r[0, 3] - c["x"][i], r[1, 3] - c["y"][i]
                 dyaw = math.atan2(r[1, 0], r[0, 0]) - math.atan2(c["table"][i][1, 0], c["table"][i][0, 0])
-                cs, sn = math.cos(dyaw), math.sin(dyaw)
-                h = c["hulls"][i] - [c["x"][i], c["y"][i]]
-                out.append((h @ np.array([[cs, -sn], [sn, cs]]).T + [c["x"][i] + dx, c["y"][i] + dy], zr))
+                one = lambda v: np.array([v])  # noqa: E731
+                out.append((moved_hulls(c["hulls"][i][None], one(c["x"][i]), one(c["y"][i]), one(dx), one(dy), one(dyaw))[0], zr))
             prefix.append(gid)
         return out
 

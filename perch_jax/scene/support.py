@@ -226,7 +226,7 @@ def estimate_table(
         # pixels, the flying pixels of its edges, neither)
         rms = float(np.sqrt(np.mean((allp[inl.reshape(-1)] @ n + d) ** 2)))
         stand, _ = _standing(P, valid, inl, n, d, walls, lo=np.maximum(3 * depth_sigma(allp[:, 2]), max(0.01, 4 * rms)))
-        candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl))
+        candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl, rms))
     if not candidates:
         raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
     # The table is the lowest surface things stand on: among the planes with at least a quarter of
@@ -234,9 +234,8 @@ def estimate_table(
     # table; a floor has nothing standing on it in view).
     top = max(c[0] for c in candidates)
     supported = [c for c in candidates if c[0] >= 0.25 * top]
-    _, _, n, d, inl = max(supported, key=lambda c: c[3])
+    _, _, n, d, inl, rms = max(supported, key=lambda c: c[3])
     q = allp[inl.reshape(-1)]
-    rms = float(np.sqrt(np.mean((q @ n + d) ** 2)))
     # Table frame: z = n; x = camera x projected on the plane; origin below the inliers' centroid.
     x, y = _plane_axes(n)
     c = q.mean(0)
