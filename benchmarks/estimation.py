@@ -21,7 +21,7 @@ import time
 from perch_jax.data.bop import BopDataset, write_results
 from perch_jax.data.evaluate import evaluate, format_tables
 from perch_jax.estimation.config import EstimatorConfig
-from perch_jax.estimation.dataset import estimate_image
+from perch_jax.estimation.dataset import estimate_image, warm_up
 
 
 def run_method(ds, scenes, method, a, out):
@@ -60,10 +60,10 @@ def main():
     if len(methods) > 1 and "{method}" not in a.out:
         p.error("--out must contain {method} when several methods run")
     if a.warmup:
-        w = BopDataset(a.warmup)
-        t0 = time.time()
-        run_method(w, w.scene_ids(), a.warmup_method, a, None)
-        print(f"warm-up on {a.warmup}: {time.time() - t0:.0f} s", file=sys.stderr, flush=True)
+        cfg = EstimatorConfig(
+            **({"method": a.warmup_method, "time_limit": a.time_limit, "w": a.w, "alpha": a.alpha} | json.loads(a.config))
+        )
+        print(f"warm-up on {a.warmup}: {warm_up(a.warmup, cfg):.0f} s", file=sys.stderr, flush=True)
     ds = BopDataset(a.bop)
     scenes = ds.scene_ids()[: a.scenes] if a.scenes else ds.scene_ids()
     for method in methods:

@@ -34,7 +34,7 @@ from perch_jax.data import metrics as M
 from perch_jax.data.bop import BopDataset
 from perch_jax.data.evaluate import model_points
 from perch_jax.estimation.config import EstimatorConfig
-from perch_jax.estimation.dataset import estimate_image
+from perch_jax.estimation.dataset import estimate_image, warm_up
 from perch_jax.estimation.problem import set_up
 from perch_jax.estimation.tree import SceneTree
 from perch_jax.geometry.render import render_full
@@ -126,12 +126,8 @@ def main() -> int:
         return 0
     say = lambda m: print(m, file=sys.stderr, flush=True)  # noqa: E731
     if a.warmup:  # a process that has served other frames, as a long-running service has
-        t0, w = time.perf_counter(), BopDataset(a.warmup)
-        for s in w.scene_ids():
-            for i in w.image_ids(s):
-                cfg = EstimatorConfig(**({"method": a.method, "time_limit": a.time_limit} | json.loads(a.config)))
-                estimate_image(w, s, i, [g.obj_id for g in w.ground_truth(s, i)], cfg)
-        say(f"warm-up on {a.warmup}: {time.perf_counter() - t0:.0f} s")
+        cfg = EstimatorConfig(**({"method": a.method, "time_limit": a.time_limit} | json.loads(a.config)))
+        say(f"warm-up on {a.warmup}: {warm_up(a.warmup, cfg):.0f} s")
     out = []
     only = set(a.datasets.split(",")) if a.datasets else None
     for sub in sorted(d for d in root.iterdir() if (d / "models").is_dir() and (only is None or d.name in only)):

@@ -9,6 +9,9 @@ import numpy as np
 
 from perch_jax.errors import InputError
 
+# grid hypotheses per second of the time limit (grid_budget): the planar ICP runs about 10,000
+# a second on 2 cores, so this keeps it near a fifth of the limit
+GRID_PER_SECOND = 2000
 SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering
 METHODS = ("perch", "cperch", "d2p", "greedy", "bficp")
 
@@ -86,6 +89,13 @@ class EstimatorConfig:
     horizontal tops (another object's lid or box top), and test collisions in 3-D. Off by
     default: on the 10 synthetic side views (nothing stacked) it measured 0.857 against 0.943,
     and on the real frames the search does not yet find the stacked scene it makes possible.
+    max_hypotheses: the most grid hypotheses that go on to ICP (per model and resting pose, those
+    whose footprint holds the most observed points); with a time limit, also at most
+    GRID_PER_SECOND x time_limit (``grid_budget``): the planar ICP of every grid hypothesis was
+    the largest part of a short run's set-up (LM-O at 10 s: 6.2 of 11.2 s for 60,000).
+    polish: after the root cull, refine each survivor again by a wider 6-DoF ICP (25 iterations,
+    3/4 of a grid and of a yaw step, twice max_tilt_deg) at the search's width, keeping whichever
+    of its two poses costs less alone (hypotheses._polish); needs icp and a 6-DoF set-up.
     """
 
     method: str = "cperch"
@@ -120,6 +130,7 @@ class EstimatorConfig:
     search_width: int | str | None = "auto"
     cull_width: int | str | None = "auto"
     stack_on_tops: bool = False
+    polish: bool = True
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -155,6 +166,14 @@ class EstimatorConfig:
         """(N,) whether each scored placement shows enough of itself to be placed: unhidden
         pixels (n_r) at least ``min_visible`` of its drawn ones, and 8."""
         return counts["n_r"] >= np.maximum(8, self.min_visible * counts["n_drawn"])
+
+    @property
+    def grid_budget(self) -> int:
+        """How many grid hypotheses go on to ICP: ``max_hypotheses``, and with a time limit at
+        most GRID_PER_SECOND per second of it."""
+        if self.time_limit is None:
+            return self.max_hypotheses
+        return min(self.max_hypotheses, max(1000, int(GRID_PER_SECOND * self.time_limit)))
 
     @property
     def pre_render_budget(self) -> int | None:

@@ -31,3 +31,15 @@ def estimate_image(ds: BopDataset, scene_id: int, im_id: int, obj_ids: list[int]
         for o in res.objects
     ]
     return res, ests, dt
+
+
+def warm_up(root, cfg) -> float:
+    """Estimate every image of the BOP dataset at ``root`` with ``cfg`` (its ground truth's
+    objects), discarding the answers: the scorer's programs get compiled for the shapes such
+    images meet, as in a service that has served other frames. Returns the seconds it took."""
+    t0 = time.perf_counter()
+    ds = BopDataset(root)
+    for s in ds.scene_ids():
+        for i in ds.image_ids(s):
+            estimate_image(ds, s, i, [g.obj_id for g in ds.ground_truth(s, i)], cfg)
+    return time.perf_counter() - t0

@@ -40,6 +40,12 @@ from perch_jax.scoring.requests import edge_cost
 # gave 6 of 14 objects with either (BENCHMARKS.md, real frames).
 LIFT_ITERATIONS = 6
 LIFT_SAMPLES = 200
+# the polish of the root cull's survivors (_polish): pairing distance, x-y and yaw limits x POLISH_REACH
+# (3/4 of a grid and a yaw step), tilt x POLISH_TILT (twice max_tilt_deg)
+POLISH_REACH = 3.0
+POLISH_TILT = 2.0
+POLISH_ITERATIONS = 25
+POLISH_SAMPLES = 400
 # Observed tops an object may rest on (see tops()): at least 1.5 cm above the table, 10 points
 # and 40 % of a cell's points above that height in one 5 mm slab.
 TOP_MIN_HEIGHT = 0.015
@@ -237,13 +243,20 @@ def z_ranges(model, Tt: np.ndarray) -> np.ndarray:
     return np.stack([z.min(0), z.max(0)], 1)
 
 
-def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
+def _lift(
+    scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls, *, reach=1.0, tilt_reach=1.0, iterations=LIFT_ITERATIONS, samples=LIFT_SAMPLES
+):
     """Local 6-DoF ICP of the planar-refined survivors (``max_lift``, ``max_tilt_deg``): their poses
     may leave the plane a little (see scoring.refine.icp_local_points). Returns (table poses, x, y,
-    yaw, hulls) moved by it; a hypothesis with under 10 correspondences stays where it was."""
+    yaw, hulls) moved by it; a hypothesis with under 10 correspondences stays where it was.
+
+    ``reach`` scales the pairing distance and the x-y and yaw limits (1: a quarter grid step and
+    of a yaw step), ``tilt_reach`` the tilt limit (1: ``max_tilt_deg``); the polish after the root
+    cull uses POLISH_REACH and POLISH_TILT.
+    """
     motion, matches, _ = scorer.refine_local_poses(
-        scene, name, T_ct @ Tt, T_ct, max_dist=cfg.grid_step / 4, max_shift=cfg.grid_step / 4, max_lift=cfg.max_lift,
-        max_turn=math.radians(cfg.yaw_step_deg) / 4, max_tilt=math.radians(cfg.max_tilt_deg), iterations=LIFT_ITERATIONS, samples=LIFT_SAMPLES,
+        scene, name, T_ct @ Tt, T_ct, max_dist=reach * cfg.grid_step / 4, max_shift=reach * cfg.grid_step / 4, max_lift=cfg.max_lift,
+        max_turn=reach * math.radians(cfg.yaw_step_deg) / 4, max_tilt=tilt_reach * math.radians(cfg.max_tilt_deg), iterations=iterations, samples=samples,
     )  # fmt: skip
     motion = np.where((matches >= 10)[:, None], motion, 0.0).astype(np.float64)
     out = Tt.copy()
@@ -251,6 +264,41 @@ def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls):
     out[:, :3, 3] = Tt[:, :3, 3] + motion[:, 3:]
     dx, dy, dth = motion[:, 3], motion[:, 4], motion[:, 2]
     return out, X + dx, Y + dy, A + dth, moved_hulls(hulls, X, Y, dx, dy, dth)
+
+
+def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z):
+    """The root cull's survivors refined again by a wider, longer 6-DoF ICP at the search's
+    resolution; per survivor the cheaper of its two poses (C-PERCH cost alone against the frame,
+    the root's successor cost) is kept, so no survivor costs more than before. A polished pose
+    must keep its lowest point within ``max_lift`` of where it rests (the table, or the top of
+    height ``Z``): the wider tilt turns a pose about its origin and could sink it into the table.
+
+    Why (LM-O, BENCHMARKS.md): the set-up ICP moves a hypothesis a quarter of a grid and yaw step,
+    and the hypotheses nearest the truth were left 7-30 degrees off; their costs (0.9-1.4) put
+    them behind placements on the clutter. Refined by this ICP, the best right survivor of the
+    can, cat, driller and duck ranked first of its model by that cost (the holepuncher's fell
+    from 20th to 51st: hence the per-survivor choice).
+    Returns (candidate set id at ``scene``, rests, X, Y, A, hulls, Tt) of the chosen poses.
+    """
+    wide = dict(reach=POLISH_REACH, tilt_reach=POLISH_TILT, iterations=POLISH_ITERATIONS, samples=POLISH_SAMPLES)
+    Tp, Xp, Yp, Ap, hp = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls, **wide)
+    n = len(X)
+    cid2 = scorer.add_candidates(scene, name, T_ct @ np.concatenate([Tt, Tp]))
+    k = scorer.score_candidates(cid2, (), clutter=True).counts
+    seen = cfg.shown(k)
+    cost = np.where(seen, edge_cost(k, alpha=cfg.alpha, normalize=cfg.normalize), np.inf)
+    fit = np.where(seen, edge_cost(k, normalize=cfg.normalize), np.inf)
+    # the polished pose where it is cheaper, and fits its unhidden part no worse (the root cull's
+    # two rankings): a hidden object's right pose pays the clutter term here, before its
+    # occluder is placed, and must not give way to a pose that only hides less
+    take = (cost[n:] < cost[:n]) & (fit[n:] <= fit[:n])
+    take &= np.abs(z_ranges(model, Tp)[:, 0] - Z) <= cfg.max_lift + 1e-9
+    rows = np.where(take, np.arange(n, 2 * n), np.arange(n))
+    order = np.argsort(rows)  # subset_candidates wants increasing rows: the unpolished first, every array in that order
+    cid = scorer.subset_candidates(cid2, rows[order])
+    scorer.drop_candidates(cid2)
+    pick = lambda a, b: np.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)[order]  # noqa: E731
+    return cid, rests[order], pick(X, Xp), pick(Y, Yp), pick(A, Ap), pick(hulls, hp), pick(Tt, Tp)
 
 
 def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
@@ -312,9 +360,10 @@ def build_hypotheses(
         if len(g.x) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
     n_grid = sum(len(g.x) for g in grids.values())
-    keep = _within_budget(grids, cfg.max_hypotheses)
-    if n_grid > cfg.max_hypotheses:
-        say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported per model")
+    grid_budget = cfg.grid_budget
+    keep = _within_budget(grids, grid_budget)
+    if n_grid > grid_budget:
+        say(f"{n_grid} grid hypotheses exceed the budget of {grid_budget} (max_hypotheses, time limit): kept the best-supported per model")
     for name, m in models.items():
         rests, X, Y, A, hulls, _, Z = (v[keep[name]] for v in grids[name])
         if cfg.icp:
@@ -336,8 +385,12 @@ def build_hypotheses(
             kept = best_at_root(scorer, cid, cfg)
             cid_all, cid = cid, scorer.subset_candidates(cid, kept)
             scorer.drop_candidates(cid_all)
-            rests, X, Y, A, hulls, Tt, Tc = (v[kept] for v in (rests, X, Y, A, hulls, Tt, Tc))
-        if search_scene is not None:  # the survivors, rendered again at the search's resolution
+            rests, X, Y, A, hulls, Tt, Tc, Z = (v[kept] for v in (rests, X, Y, A, hulls, Tt, Tc, Z))
+        if cfg.icp and cfg.polish and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
+            scorer.drop_candidates(cid)
+            cid, rests, X, Y, A, hulls, Tt = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
+            Tc = T_ct @ Tt
+        elif search_scene is not None:  # the survivors, rendered again at the search's resolution
             cid_coarse, cid = cid, scorer.add_candidates(search_scene, name, Tc)
             scorer.drop_candidates(cid_coarse)
         base = len(gid_of)

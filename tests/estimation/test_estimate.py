@@ -276,6 +276,10 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
     assert EstimatorConfig(time_limit=None).pre_render_budget is None
     assert EstimatorConfig(time_limit=5, root_keep=None).pre_render_budget is None
     assert EstimatorConfig(time_limit=60, pre_render_keep=70).pre_render_budget == 70
+    # the grid budget: max_hypotheses, and with a time limit at most GRID_PER_SECOND per second
+    assert EstimatorConfig(time_limit=10).grid_budget == 20000
+    assert EstimatorConfig(time_limit=60).grid_budget == EstimatorConfig(time_limit=None).grid_budget == 60000
+    assert EstimatorConfig(time_limit=60, max_hypotheses=300).grid_budget == 300
 
 
 @pytest.mark.parametrize("cull_width", [None, 80])
@@ -285,15 +289,17 @@ def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene, cull_width):
     included) one within ADD-S 0.1 d survives, also when the cull renders and scores at half the
     width (``cull_width`` 80). (Here the only right hypotheses of the most hidden object rank
     about 200th alone, cost 1.4 at the grid pose: the search's lazy ICP makes them good; a
-    root_keep of 15 loses them.)"""
+    root_keep of 15 loses them.) The polish after the cull is off here: it moves poses after the
+    cull (tested on its own below), and on this scene it trades the most hidden object's nearest
+    hypothesis, ADD-S 0.09 d, for a cheaper one 0.104 d away."""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.problem import set_up
 
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts]
     info = ds.models_info()
-    full = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None))
-    cut = set_up(ds.observation(1, 0), objs, EstimatorConfig(cull_width=cull_width))
+    full = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, polish=False))
+    cut = set_up(ds.observation(1, 0), objs, EstimatorConfig(cull_width=cull_width, polish=False))
     k = EstimatorConfig().root_keep
     assert sum(c["n"] for c in full.hyp.cand.values()) > 3 * 2 * k  # the cut is not vacuous
     for g in gts:
@@ -669,3 +675,56 @@ def test_stack_on_tops_adds_raised_hypotheses(scene):
     for name, c in off.hyp.cand.items():
         assert c["z_range"] is None
         assert np.all(z_ranges(off.unique[name], c["table"])[:, 0] <= lift + 0.005)  # all on the table
+
+
+def test_polish_never_raises_a_survivors_cost_and_reaches_what_the_set_up_icp_cannot(scene):
+    """The polish after the root cull (``polish``, on by default) keeps, per survivor, the cheaper
+    of its pose and its polished pose: each model's survivors cost no more, sorted, than without
+    it, and some cost less. Its wider 6-DoF ICP brings a pose 14 degrees and 2.5 cm off the truth
+    (ADD-S 0.095 d) within 0.05 d, where the set-up's own 6-DoF ICP (a quarter of a grid and a yaw
+    step) cannot. A polished pose rests within ``max_lift`` of the table."""
+    from scipy.spatial.transform import Rotation
+
+    from perch_jax.estimation import hypotheses as H
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+    from perch_jax.scoring.requests import edge_cost
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    info = ds.models_info()
+    on = set_up(ds.observation(1, 0), objs, EstimatorConfig())
+    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(polish=False))
+
+    def costs(p, name):
+        k = p.scorer.score_candidates(p.hyp.cand[name]["cid"], (), clutter=True).counts
+        return np.sort(np.where(p.cfg.shown(k), edge_cost(k, alpha=p.cfg.alpha, normalize=True), np.inf))
+
+    lower = 0
+    for name in on.hyp.cand:
+        a, b = costs(on, name), costs(off, name)
+        assert len(a) == len(b) and np.all(a <= b + 1e-9), name
+        lower += int((a < b - 1e-9).sum())
+    assert lower > 0
+
+    def lowest(p, name):  # the largest |lowest point| of a model's survivors, table frame
+        return np.abs(H.z_ranges(p.unique[name], p.hyp.cand[name]["table"])[:, 0]).max()
+
+    for name in on.hyp.cand:  # the polished poses rest within max_lift (the set-up ICP's may tilt further)
+        assert lowest(on, name) <= max(lowest(off, name), on.cfg.max_lift) + 1e-6, name
+    # one object, its true pose turned 14 degrees about the table normal and moved 2.5 cm
+    g = max(gts, key=lambda g: info[g.obj_id].diameter)
+    name, cfg = models[g.obj_id].name, on.cfg
+    Tt = on.T_tc @ g.pose
+    turn = np.eye(4)
+    turn[:3, :3] = Rotation.from_euler("z", 14, degrees=True).as_matrix()
+    Tw = Tt.copy()
+    Tw[:3, :3] = turn[:3, :3] @ Tt[:3, :3]
+    Tw[:2, 3] += [0.025, 0.0]
+    X, Y, A, hulls = Tw[None, 0, 3], Tw[None, 1, 3], np.zeros(1), np.zeros((1, 4, 2))
+    pts = model_points(models[g.obj_id])
+    err = lambda T: M.adds(pts, on.T_ct @ T, g.pose) / info[g.obj_id].diameter  # noqa: E731
+    near, *_ = H._lift(on.scorer, on.scene, name, cfg, on.T_ct, Tw[None], X, Y, A, hulls)
+    far, *_ = H._lift(on.scorer, on.scene, name, cfg, on.T_ct, Tw[None], X, Y, A, hulls, reach=H.POLISH_REACH,
+                      tilt_reach=H.POLISH_TILT, iterations=H.POLISH_ITERATIONS, samples=H.POLISH_SAMPLES)  # fmt: skip
+    assert err(Tw) > 0.09 and err(near[0]) > 0.1 and err(far[0]) < 0.05, (err(Tw), err(near[0]), err(far[0]))
