@@ -9,9 +9,6 @@ import numpy as np
 
 from perch_jax.errors import InputError
 
-# grid hypotheses per second of the time limit (grid_budget): the planar ICP runs about 10,000
-# a second on 2 cores, so this keeps it near a fifth of the limit
-GRID_PER_SECOND = 2000
 SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering
 METHODS = ("perch", "cperch", "d2p", "greedy", "bficp")
 
@@ -90,9 +87,8 @@ class EstimatorConfig:
     default: on the 10 synthetic side views (nothing stacked) it measured 0.857 against 0.943,
     and on the real frames the search does not yet find the stacked scene it makes possible.
     max_hypotheses: the most grid hypotheses that go on to ICP (per model and resting pose, those
-    whose footprint holds the most observed points); with a time limit, also at most
-    GRID_PER_SECOND x time_limit (``grid_budget``): the planar ICP of every grid hypothesis was
-    the largest part of a short run's set-up (LM-O at 10 s: 6.2 of 11.2 s for 60,000).
+    whose footprint holds the most observed points). A cut from the time limit (2,000 per second)
+    was tried and taken out: on the real frames at 10 s it saved under 2 s and lost an object.
     polish: after the root cull, refine each survivor again by a wider 6-DoF ICP (25 iterations,
     3/4 of a grid and of a yaw step, twice max_tilt_deg) at the search's width, keeping whichever
     of its two poses costs less alone (hypotheses._polish); needs icp and a 6-DoF set-up.
@@ -166,14 +162,6 @@ class EstimatorConfig:
         """(N,) whether each scored placement shows enough of itself to be placed: unhidden
         pixels (n_r) at least ``min_visible`` of its drawn ones, and 8."""
         return counts["n_r"] >= np.maximum(8, self.min_visible * counts["n_drawn"])
-
-    @property
-    def grid_budget(self) -> int:
-        """How many grid hypotheses go on to ICP: ``max_hypotheses``, and with a time limit at
-        most GRID_PER_SECOND per second of it."""
-        if self.time_limit is None:
-            return self.max_hypotheses
-        return min(self.max_hypotheses, max(1000, int(GRID_PER_SECOND * self.time_limit)))
 
     @property
     def pre_render_budget(self) -> int | None:

@@ -360,10 +360,9 @@ def build_hypotheses(
         if len(g.x) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
     n_grid = sum(len(g.x) for g in grids.values())
-    grid_budget = cfg.grid_budget
-    keep = _within_budget(grids, grid_budget)
-    if n_grid > grid_budget:
-        say(f"{n_grid} grid hypotheses exceed the budget of {grid_budget} (max_hypotheses, time limit): kept the best-supported per model")
+    keep = _within_budget(grids, cfg.max_hypotheses)
+    if n_grid > cfg.max_hypotheses:
+        say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported per model")
     for name, m in models.items():
         rests, X, Y, A, hulls, _, Z = (v[keep[name]] for v in grids[name])
         if cfg.icp:

@@ -262,8 +262,8 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
 
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts]
-    full = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None))
-    cut = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, pre_render_keep=60))
+    full = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, polish=False))
+    cut = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, pre_render_keep=60, polish=False))
     for name, c in cut.hyp.cand.items():
         n_rest = len(cut.unique[name].resting)
         assert c["n"] <= 60 + n_rest and c["n"] < full.hyp.cand[name]["n"]
@@ -276,10 +276,6 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
     assert EstimatorConfig(time_limit=None).pre_render_budget is None
     assert EstimatorConfig(time_limit=5, root_keep=None).pre_render_budget is None
     assert EstimatorConfig(time_limit=60, pre_render_keep=70).pre_render_budget == 70
-    # the grid budget: max_hypotheses, and with a time limit at most GRID_PER_SECOND per second
-    assert EstimatorConfig(time_limit=10).grid_budget == 20000
-    assert EstimatorConfig(time_limit=60).grid_budget == EstimatorConfig(time_limit=None).grid_budget == 60000
-    assert EstimatorConfig(time_limit=60, max_hypotheses=300).grid_budget == 300
 
 
 @pytest.mark.parametrize("cull_width", [None, 80])
@@ -667,8 +663,8 @@ def test_stack_on_tops_adds_raised_hypotheses(scene):
 
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts]
-    on = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=True, root_keep=None))
-    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None))
+    on = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=True, root_keep=None, polish=False))
+    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, polish=False))
     lift = EstimatorConfig().max_lift
     raised = sum(int((c["z_range"][:, 0] > lift + 0.005).sum()) for c in on.hyp.cand.values())
     assert raised > 0 and all(c["z_range"].shape == (c["n"], 2) for c in on.hyp.cand.values())
