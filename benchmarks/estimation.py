@@ -37,8 +37,7 @@ def run_method(ds, scenes, method, a, out):
                 file=sys.stderr,
                 flush=True,
             )
-            if out:
-                write_results(out, ests)
+            write_results(out, ests)
     return ests
 
 

@@ -85,8 +85,9 @@ def colliding(hulls: np.ndarray, centres: np.ndarray, radii: np.ndarray, placed:
 
 
 def moved_hulls(hulls, X, Y, dx, dy, dth):
-    """Footprints (N, V, 2) of hypotheses at (X, Y) turned by dth about their origin and moved by (dx, dy)."""
+    """Footprints (..., V, 2) of hypotheses at (X, Y) turned by dth about their origin and moved
+    by (dx, dy); X, Y, dx, dy, dth of shape (...) (scalars for one footprint (V, 2))."""
+    X, Y, dx, dy, dth = (np.asarray(v, np.float64)[..., None] for v in (X, Y, dx, dy, dth))
     cs, sn = np.cos(dth), np.sin(dth)
-    rel = hulls - np.stack([X, Y], 1)[:, None, :]
-    turned = np.stack([cs[:, None] * rel[..., 0] - sn[:, None] * rel[..., 1], sn[:, None] * rel[..., 0] + cs[:, None] * rel[..., 1]], -1)
-    return turned + np.stack([X + dx, Y + dy], 1)[:, None, :]
+    rx, ry = hulls[..., 0] - X, hulls[..., 1] - Y
+    return np.stack([cs * rx - sn * ry + X + dx, sn * rx + cs * ry + Y + dy], -1)

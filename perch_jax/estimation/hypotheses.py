@@ -284,10 +284,7 @@ def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
     Tp, Xp, Yp, Ap, hp = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls, **wide)
     n = len(X)
     cid2 = scorer.add_candidates(scene, name, T_ct @ np.concatenate([Tt, Tp]))
-    k = scorer.score_candidates(cid2, (), clutter=True).counts
-    seen = cfg.shown(k)
-    cost = np.where(seen, edge_cost(k, alpha=cfg.alpha, normalize=cfg.normalize), np.inf)
-    fit = np.where(seen, edge_cost(k, normalize=cfg.normalize), np.inf)
+    cost, fit = root_costs(scorer, cid2, cfg)
     # the polished pose where it is cheaper, and fits its unhidden part no worse (the root cull's
     # two rankings): a hidden object's right pose pays the clutter term here, before its
     # occluder is placed, and must not give way to a pose that only hides less
@@ -301,6 +298,17 @@ def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
     return cid, rests[order], pick(X, Xp), pick(Y, Yp), pick(A, Ap), pick(hulls, hp), pick(Tt, Tp)
 
 
+def root_costs(scorer, cid: str, cfg) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) C-PERCH costs and (N,) fits (the cost without the clutter term) of a candidate set's
+    hypotheses, each scored alone against the frame as the root's successors are; inf where a
+    hypothesis shows too little of itself unhidden to be a successor (``cfg.shown``)."""
+    k = scorer.score_candidates(cid, (), clutter=True).counts
+    seen = cfg.shown(k)  # as the tree's successors must
+    cost = np.where(seen, edge_cost(k, alpha=cfg.alpha, normalize=cfg.normalize), np.inf)
+    fit = np.where(seen, edge_cost(k, normalize=cfg.normalize), np.inf)
+    return cost, fit
+
+
 def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
     """(M,) increasing indices of the hypotheses of a candidate set that survive the root score.
 
@@ -311,10 +319,7 @@ def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
     ``min_visible`` of the drawn ones, and 8): an occluded object's true pose pays the clutter term
     at the root, where its occluder is not yet placed, and would otherwise be ranked low.
     """
-    k = scorer.score_candidates(cid, (), clutter=True).counts
-    seen = cfg.shown(k)  # as the tree's successors must
-    cost = np.where(seen, edge_cost(k, alpha=cfg.alpha, normalize=cfg.normalize), np.inf)
-    fit = np.where(seen, edge_cost(k, normalize=cfg.normalize), np.inf)
+    cost, fit = root_costs(scorer, cid, cfg)
     n = cfg.root_keep
     keep = np.union1d(np.argsort(cost, kind="stable")[:n], np.argsort(fit, kind="stable")[:n])
     return keep

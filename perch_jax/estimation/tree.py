@@ -124,8 +124,7 @@ class SceneTree:
             else:
                 dx, dy = r[0, 3] - c["x"][i], r[1, 3] - c["y"][i]
                 dyaw = math.atan2(r[1, 0], r[0, 0]) - math.atan2(c["table"][i][1, 0], c["table"][i][0, 0])
-                one = lambda v: np.array([v])  # noqa: E731
-                out.append((moved_hulls(c["hulls"][i][None], one(c["x"][i]), one(c["y"][i]), one(dx), one(dy), one(dyaw))[0], zr))
+                out.append((moved_hulls(c["hulls"][i], c["x"][i], c["y"][i], dx, dy, dyaw), zr))
             prefix.append(gid)
         return out
 
