@@ -52,6 +52,8 @@ TOP_MIN_HEIGHT = 0.015
 TOP_BIN = 0.005
 TOP_MIN_POINTS = 10
 TOP_SHARE = 0.4
+# places of the root cull per ranking for hypotheses on observed tops, as a share of root_keep (best_at_root)
+RAISED_SHARE = 0.25
 
 
 @dataclasses.dataclass
@@ -62,7 +64,8 @@ class Hypotheses:
       cand: model name -> dict of its candidate set: ``cid`` (the scorer's id), and per hypothesis
         (N,) ``rest``, ``x``, ``y``, ``yaw``; (N, 4, 4) ``table`` (table-from-model) and ``camera``
         (camera-from-model) poses; (N, V, 2) ``hulls`` (footprints) with their ``hull_centre``
-        (N, 2) and ``hull_radius`` (N,); ``base`` (the gid of its first hypothesis) and ``n``.
+        (N, 2) and ``hull_radius`` (N,); ``z`` (N,), the height of what it rests on (0: the table,
+        else an observed top); ``base`` (the gid of its first hypothesis) and ``n``.
       gid_of: gid -> (model name, index in its set; -1 for the model's "not found" placement).
       null_gid: model name -> the gid of its "not found" placement.
       n: the number of hypotheses (not-found placements excluded).
@@ -278,7 +281,7 @@ def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
     them behind placements on the clutter. Refined by this ICP, the best right survivor of the
     can, cat, driller and duck ranked first of its model by that cost (the holepuncher's fell
     from 20th to 51st: hence the per-survivor choice).
-    Returns (candidate set id at ``scene``, rests, X, Y, A, hulls, Tt) of the chosen poses.
+    Returns (candidate set id at ``scene``, rests, X, Y, A, hulls, Tt, Z) of the chosen poses.
     """
     wide = dict(reach=POLISH_REACH, tilt_reach=POLISH_TILT, iterations=POLISH_ITERATIONS, samples=POLISH_SAMPLES)
     Tp, Xp, Yp, Ap, hp = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls, **wide)
@@ -295,7 +298,7 @@ def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
     cid = scorer.subset_candidates(cid2, rows[order])
     scorer.drop_candidates(cid2)
     pick = lambda a, b: np.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)[order]  # noqa: E731
-    return cid, rests[order], pick(X, Xp), pick(Y, Yp), pick(A, Ap), pick(hulls, hp), pick(Tt, Tp)
+    return cid, rests[order], pick(X, Xp), pick(Y, Yp), pick(A, Ap), pick(hulls, hp), pick(Tt, Tp), Z[order]
 
 
 def root_costs(scorer, cid: str, cfg) -> tuple[np.ndarray, np.ndarray]:
@@ -309,7 +312,7 @@ def root_costs(scorer, cid: str, cfg) -> tuple[np.ndarray, np.ndarray]:
     return cost, fit
 
 
-def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
+def best_at_root(scorer, cid: str, cfg, raised: np.ndarray | None = None) -> np.ndarray:
     """(M,) increasing indices of the hypotheses of a candidate set that survive the root score.
 
     Each hypothesis is scored alone against the frame (the root's successors, C-PERCH counts).
@@ -318,11 +321,22 @@ def best_at_root(scorer, cid: str, cfg) -> np.ndarray:
     hypotheses the tree would keep as successors compete (unhidden pixels at least
     ``min_visible`` of the drawn ones, and 8): an occluded object's true pose pays the clutter term
     at the root, where its occluder is not yet placed, and would otherwise be ranked low.
+
+    ``raised`` ((N,) bool, ``stack_on_tops``): hypotheses resting on an observed top rather than
+    the table compete among themselves for RAISED_SHARE x ``root_keep`` places of their own per
+    ranking, the table's keep their ``root_keep``: a top of the unmodelled clutter offers many
+    cheap raised placements, which would otherwise take the places of the table's (LM-O's cat,
+    BENCHMARKS.md), so the table's survivors are those of a cull without ``stack_on_tops``.
     """
     cost, fit = root_costs(scorer, cid, cfg)
+
+    def best(idx, n):
+        return np.union1d(idx[np.argsort(cost[idx], kind="stable")[:n]], idx[np.argsort(fit[idx], kind="stable")[:n]])
+
     n = cfg.root_keep
-    keep = np.union1d(np.argsort(cost, kind="stable")[:n], np.argsort(fit, kind="stable")[:n])
-    return keep
+    if raised is None or not raised.any() or raised.all():
+        return best(np.arange(len(cost)), n)
+    return np.union1d(best(np.flatnonzero(~raised), n), best(np.flatnonzero(raised), max(1, round(RAISED_SHARE * n))))
 
 
 def build_hypotheses(
@@ -386,13 +400,13 @@ def build_hypotheses(
         Tc = T_ct @ Tt
         cid = scorer.add_candidates(cull_scene or scene, name, Tc)
         if cfg.root_keep is not None and len(X) > cfg.root_keep:
-            kept = best_at_root(scorer, cid, cfg)
+            kept = best_at_root(scorer, cid, cfg, Z > 0 if cfg.stack_on_tops else None)
             cid_all, cid = cid, scorer.subset_candidates(cid, kept)
             scorer.drop_candidates(cid_all)
             rests, X, Y, A, hulls, Tt, Tc, Z = (v[kept] for v in (rests, X, Y, A, hulls, Tt, Tc, Z))
         if cfg.icp and cfg.polish and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
             scorer.drop_candidates(cid)
-            cid, rests, X, Y, A, hulls, Tt = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
+            cid, rests, X, Y, A, hulls, Tt, Z = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
             Tc = T_ct @ Tt
         elif search_scene is not None:  # the survivors, rendered again at the search's resolution
             cid_coarse, cid = cid, scorer.add_candidates(search_scene, name, Tc)
@@ -404,6 +418,7 @@ def build_hypotheses(
             "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": Tc,
             "hulls": hulls, "hull_centre": hc, "hull_radius": np.linalg.norm(hulls - hc[:, None], axis=-1).max(1),
             "z_range": z_ranges(m, Tt) if cfg.stack_on_tops else None,  # None: 2-D collision tests
+            "z": Z,
             "base": base, "n": len(X),
         }  # fmt: skip
         total += len(X)

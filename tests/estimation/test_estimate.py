@@ -671,6 +671,33 @@ def test_stack_on_tops_adds_raised_hypotheses(scene):
         assert np.all(z_ranges(off.unique[name], c["table"])[:, 0] <= lift + 0.005)  # all on the table
 
 
+def test_raised_hypotheses_have_their_own_places_in_the_root_cull(scene):
+    """With ``stack_on_tops`` the hypotheses resting on observed tops compete among themselves for
+    their own places in the root cull (RAISED_SHARE x root_keep per ranking): the survivors
+    resting on the table are exactly those of the same cull without ``stack_on_tops``."""
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.hypotheses import RAISED_SHARE
+    from perch_jax.estimation.problem import set_up
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    k = 10
+    on = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=True, root_keep=k, polish=False))
+    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=k, polish=False))
+
+    def poses(c, sel):
+        return sorted(tuple(np.round(c["table"][i, :3, :].reshape(-1), 6)) for i in np.flatnonzero(sel))
+
+    n_raised = 0
+    for name, c in on.hyp.cand.items():
+        on_table = c["z"] == 0
+        ref = off.hyp.cand[name]
+        assert poses(c, on_table) == poses(ref, np.ones(ref["n"], bool)), name
+        assert (~on_table).sum() <= 2 * round(RAISED_SHARE * k)
+        n_raised += int((~on_table).sum())
+    assert n_raised > 0
+
+
 def test_polish_never_raises_a_survivors_cost_and_reaches_what_the_set_up_icp_cannot(scene):
     """The polish after the root cull (``polish``, on by default) keeps, per survivor, the cheaper
     of its pose and its polished pose: each model's survivors cost no more, sorted, than without
