@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test bench bench-quick bench-estimation bench-tiles lint clean
+.PHONY: install demo test serve bench bench-quick bench-estimation bench-tiles lint clean
 
 install: $(STAMP)
 
@@ -19,6 +19,10 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest -q
+
+# the HTTP service on 127.0.0.1:8000 (HOST=0.0.0.0 PORT=... to change; models under $PERCH_DATA_DIR)
+serve: install
+	$(BIN)/perch-jax serve --host $(or $(HOST),127.0.0.1) --port $(or $(PORT),8000)
 
 bench: install
 	$(BIN)/perch-jax bench

@@ -1,13 +1,29 @@
-"""Service settings, from the environment (PERCH_JAX_*)."""
+"""Service settings, from the environment.
+
+``PERCH_DATA_DIR`` holds the uploaded models and the job store; every other setting is
+``PERCH_JAX_<NAME>`` (``PERCH_JAX_MAX_UPLOAD_BYTES=...``).
+"""
 
 from __future__ import annotations
 
+import pathlib
+
+from pydantic import AliasChoices, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PERCH_JAX_")
 
+    data_dir: pathlib.Path = Field(
+        default=pathlib.Path("perch-data"), validation_alias=AliasChoices("PERCH_DATA_DIR", "PERCH_JAX_DATA_DIR")
+    )
     host: str = "127.0.0.1"
     port: int = 8000
-    max_request_bytes: int = 64 << 20
+    api_key: str | None = None  # when set, every /v1 route wants the header X-API-Key
+    max_request_bytes: int = 64 << 20  # any request body
+    max_upload_bytes: int = 64 << 20  # one mesh file
+    max_image_pixels: int = 4096 * 4096  # a depth image
+    max_scenes: int = 64  # registered frames kept (least recently used dropped first)
+    max_score_batch: int = 65536  # candidates in one /v1/score request
+    max_time_limit: float = 600.0  # seconds of one synchronous estimate

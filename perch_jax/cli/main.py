@@ -14,7 +14,7 @@ import sys
 from perch_jax.errors import PerchError
 
 # command modules, in the order of ``perch-jax --help``
-COMMANDS = ("render", "bench", "demo", "synth", "evaluate", "estimate", "model")
+COMMANDS = ("render", "bench", "demo", "synth", "evaluate", "estimate", "model", "serve")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -96,6 +96,12 @@ class Symmetry:
     def to_dict(self) -> dict:
         return {"kind": self.kind, "axis": list(self.axis), "order": self.order}
 
+    def spec(self) -> str:
+        """The string form :meth:`parse` reads back to this symmetry ("none", "continuous:x,y,z",
+        "discrete:n:x,y,z")."""
+        axis = ",".join(repr(float(x)) for x in self.axis)
+        return {"none": "none", "continuous": f"continuous:{axis}", "discrete": f"discrete:{self.order}:{axis}"}[self.kind]
+
 
 def axis_angle(axis, angle: float) -> np.ndarray:
     """(3, 3) rotation by ``angle`` radians about ``axis`` (Rodrigues)."""

@@ -30,26 +30,36 @@ def read_depth(path, depth_scale: float | None = None, field: str = "depth") -> 
             raise InputError(field, f"{p.name} must hold a 2-D float array of metres, got {d.dtype} {d.shape}")
         d = d.astype(np.float32)
     elif suffix == ".png":
-        from PIL import Image
-
         if depth_scale is None:
             raise InputError(
                 "depth_scale", f"{p.name} is a PNG: give its depth scale (millimetres per unit; BOP's scene_camera.json has it)"
             )
-        check_depth_scale(depth_scale)
-        try:
-            img = Image.open(p)
-            img.load()
-        except OSError as e:
-            raise InputError(field, f"cannot read {p.name}: {e}") from None
-        a = np.asarray(img)
-        if a.ndim != 2 or a.dtype not in (np.uint16, np.int32, np.uint32, np.int16) and img.mode not in ("I;16", "I"):
-            raise InputError(field, f"{p.name} is not a 16-bit single-channel depth PNG (mode {img.mode}, shape {a.shape})")
-        d = a.astype(np.float32) * np.float32(depth_scale / 1000.0)
+        with open(p, "rb") as f:
+            return png_depth(f, depth_scale, field, p.name)
     else:
         raise InputError(field, f"unsupported depth file {p.suffix!r}: use a 16-bit .png or a float32 .npy in metres")
     d = np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float32)
     return d
+
+
+def png_depth(file, depth_scale: float, field: str = "depth", name: str = "the image", max_pixels: int | None = None) -> np.ndarray:
+    """(H, W) float32 metres (0 = missing) from a 16-bit single-channel PNG (a file object) whose
+    values x ``depth_scale`` are millimetres (the BOP convention)."""
+    from PIL import Image
+
+    check_depth_scale(depth_scale)
+    try:
+        img = Image.open(file)
+        if max_pixels is not None and img.width * img.height > max_pixels:
+            raise InputError(field, f"{img.width}x{img.height} exceeds the limit of {max_pixels} pixels")
+        img.load()
+    except (OSError, ValueError) as e:  # PIL: UnidentifiedImageError is an OSError
+        raise InputError(field, f"cannot read {name}: {e}") from None
+    a = np.asarray(img)
+    if a.ndim != 2 or a.dtype not in (np.uint16, np.int32, np.uint32, np.int16) and img.mode not in ("I;16", "I"):
+        raise InputError(field, f"{name} is not a 16-bit single-channel depth PNG (mode {img.mode}, shape {a.shape})")
+    d = a.astype(np.float32) * np.float32(depth_scale / 1000.0)
+    return np.where(np.isfinite(d) & (d > 0), d, 0).astype(np.float32)
 
 
 def check_depth_scale(depth_scale, field: str = "depth_scale") -> float:

@@ -1,41 +1,221 @@
-"""The service skeleton behind a real uvicorn server, through the SDK."""
+"""The service behind a real uvicorn server on loopback: models, frames, scoring and estimation
+over HTTP against the library run in process on the same inputs (the reference), and the errors
+a client gets for bad input."""
 
 from __future__ import annotations
 
+import base64
+import os
 import socket
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
+
+httpx = pytest.importorskip("httpx")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
-def server():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+def server(tmp_path_factory):
+    data = tmp_path_factory.mktemp("perch-data")
+    port = _free_port()
+    env = dict(os.environ, PERCH_DATA_DIR=str(data), PERCH_JAX_MAX_REQUEST_BYTES=str(8 << 20))
     proc = subprocess.Popen(
         [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--host", "127.0.0.1", "--port", str(port)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
     )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
-    import httpx
-
-    for _ in range(200):
+    for _ in range(300):
         try:
             httpx.get(url + "/healthz", timeout=1)
             break
         except httpx.HTTPError:
+            if proc.poll() is not None:
+                raise RuntimeError(proc.stdout.read().decode()) from None
             time.sleep(0.1)
     yield url
     proc.terminate()
     proc.wait(10)
 
 
-def test_health_through_the_sdk(server):
-    from perch_jax_client import Client
+@pytest.fixture(scope="module")
+def bop(tmp_path_factory):
+    """One synthetic frame of three demo objects (perch-jax synth's generator), BOP layout."""
+    from perch_jax.data.bop import BopDataset
+    from perch_jax.data.synth import SynthConfig, generate
 
-    with Client(server) as c:
-        h = c.health()
-    assert h["status"] == "ok" and h["device"].startswith("cpu")
+    root = tmp_path_factory.mktemp("service-scene")
+    generate(root, SynthConfig(scenes=1, objects=(3, 3), clutter=(1, 1), models="demo", seed=3, wall_probability=0.0))
+    return BopDataset(root)
+
+
+@pytest.fixture(scope="module")
+def uploaded(server, bop):
+    """obj_id -> the server's model info, each demo mesh uploaded once."""
+    out = {}
+    with httpx.Client(base_url=server, timeout=300) as c:
+        for g in bop.ground_truth(1, 0):
+            mi = bop.model_info(g.obj_id)
+            sym = mi.symmetry.spec()
+            r = c.post(
+                "/v1/models", files={"file": (mi.path.name, mi.path.read_bytes())},
+                data={"name": f"obj{g.obj_id}", "units": mi.units, "symmetry": sym},
+            )  # fmt: skip
+            assert r.status_code == 201, r.text
+            out[g.obj_id] = r.json() | {"symmetry_spec": sym}
+    return out
+
+
+def _frame(bop) -> dict:
+    cam, scale = bop.camera(1, 0)
+    png = bop.depth_path(1, 0).read_bytes()
+    k = {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "width": cam.width, "height": cam.height}
+    return {"intrinsics": k, "depth_png": base64.b64encode(png).decode(), "depth_scale": scale}
+
+
+def _local_model(bop, obj_id, info):
+    from perch_jax.geometry.models import load_model
+
+    mi = bop.model_info(obj_id)
+    return load_model(mi.path, units=mi.units, name=info["id"], symmetry=info["symmetry_spec"])
+
+
+def test_openapi_lists_the_routes(server):
+    spec = httpx.get(server + "/openapi.json").json()
+    for route in ("/v1/health", "/v1/models", "/v1/models/{model_id}", "/v1/scenes", "/v1/score", "/v1/estimate"):
+        assert route in spec["paths"], route
+    h = httpx.get(server + "/v1/health").json()
+    assert h["status"] == "ok" and h["backend"] == "cpu" and h["devices"]
+
+
+def test_models_are_content_addressed(server, bop, uploaded):
+    g = bop.ground_truth(1, 0)[0]
+    mi = bop.model_info(g.obj_id)
+    with httpx.Client(base_url=server, timeout=300) as c:
+        again = c.post(
+            "/v1/models",
+            files={"file": (mi.path.name, mi.path.read_bytes())},
+            data={"units": mi.units, "symmetry": uploaded[g.obj_id]["symmetry_spec"]},
+        )
+        assert again.json()["id"] == uploaded[g.obj_id]["id"]  # the same bytes and options: the same model
+        listed = {m["id"] for m in c.get("/v1/models").json()}
+        assert {u["id"] for u in uploaded.values()} <= listed
+        one = c.get(f"/v1/models/{uploaded[g.obj_id]['id']}").json()
+        assert one["units"] == mi.units and one["diameter_m"] == pytest.approx(mi.diameter, rel=0.02)
+        # another unit makes another model; deleting it leaves the first
+        other = c.post("/v1/models", files={"file": (mi.path.name, mi.path.read_bytes())}, data={"units": "m"})
+        assert other.status_code in (201, 422)
+        if other.status_code == 201:
+            oid = other.json()["id"]
+            assert oid != uploaded[g.obj_id]["id"]
+            assert c.delete(f"/v1/models/{oid}").status_code == 204
+            assert c.get(f"/v1/models/{oid}").status_code == 404
+        assert c.get(f"/v1/models/{uploaded[g.obj_id]['id']}").status_code == 200
+
+
+def test_bad_input_is_a_4xx_naming_the_field(server, bop, uploaded):
+    frame = _frame(bop)
+    with httpx.Client(base_url=server, timeout=60) as c:
+
+        def err(r, status, field):
+            assert r.status_code == status, r.text
+            assert r.json()["field"].startswith(field), r.json()
+
+        wrong = dict(frame, intrinsics=dict(frame["intrinsics"], width=200))
+        err(c.post("/v1/scenes", json=wrong), 422, "frame.intrinsics")  # principal point outside a 200 px image
+        small = dict(frame, intrinsics=dict(frame["intrinsics"], width=320, cx=160.0))
+        err(c.post("/v1/scenes", json=small), 422, "frame.depth_png")  # the PNG is 640 wide
+        err(c.post("/v1/scenes", json=dict(frame, depth_png="not base64!")), 422, "frame.depth_png")
+        nan = np.full((frame["intrinsics"]["height"], frame["intrinsics"]["width"]), np.nan, np.float32)
+        arr = {"dtype": "float32", "shape": list(nan.shape), "data": base64.b64encode(nan.tobytes()).decode()}
+        err(c.post("/v1/scenes", json={"intrinsics": frame["intrinsics"], "depth": arr}), 422, "frame.depth")
+        err(c.post("/v1/scenes", json={"intrinsics": frame["intrinsics"], "depth": dict(arr, shape=[2, 2])}), 422, "frame.depth.data")
+        err(c.post("/v1/scenes", json=dict(frame, depth_scale=-1)), 422, "frame.depth_scale")
+        err(c.post("/v1/estimate", json={"frame": frame, "objects": ["m-0000000000000000"]}), 404, "model_id")
+        err(c.post("/v1/estimate", json={"frame": frame, "objects": [uploaded[1]["id"]], "config": {"w": 0.5}}), 422, "w")
+        err(
+            c.post("/v1/estimate", json={"frame": frame, "objects": [uploaded[1]["id"]], "config": {"time_limit": 1e6}}),
+            422,
+            "config.time_limit",
+        )
+        err(c.post("/v1/score", json={"scene_id": "s-nope", "model_ids": ["x"], "poses": arr}), 404, "scene_id")
+        err(c.post("/v1/models", files={"file": ("a.txt", b"hello")}), 422, "file")
+        err(c.post("/v1/models", files={"file": ("a.ply", b"ply\nformat ascii 1.0\nend_header\n")}), 422, "model")
+        assert c.get("/v1/models/..%2F..%2Fetc").status_code == 404  # no path tricks
+        err(c.get("/v1/models/m-.."), 404, "model_id")
+        assert c.get("/v1/nothing-here").json()["message"] == "Not Found"
+        big = c.post("/v1/scenes", content=b"x" * (9 << 20), headers={"content-type": "application/json"})
+        assert big.status_code == 413 and big.json()["field"] == "body"
+
+
+def test_score_over_http_equals_in_process_scoring(server, bop, uploaded):
+    """A successor batch scored by /v1/score: the same counts as the library's Scorer on the same
+    frame, models and poses (the truth of every object and random poses near it, with a parent)."""
+    from perch_jax.scoring.scorer import Placement, Scorer, ScoreRequest
+
+    gts = bop.ground_truth(1, 0)
+    rng = np.random.default_rng(0)
+    g0, g1 = gts[0], gts[1]
+    poses = np.repeat(g1.pose[None], 64, 0)
+    poses[1:, :3, 3] += rng.normal(0, 0.02, (63, 3))
+    mid1, mid0 = uploaded[g1.obj_id]["id"], uploaded[g0.obj_id]["id"]
+    with httpx.Client(base_url=server, timeout=300) as c:
+        sid = c.post("/v1/scenes", json=_frame(bop))
+        assert sid.status_code == 201, sid.text
+        body = {
+            "scene_id": sid.json()["id"], "model_ids": [mid1],
+            "poses": {"format": "npy", "data": base64.b64encode(_npy(poses)).decode()},
+            "parent": [{"model_id": mid0, "pose": g0.pose.reshape(-1).tolist()}], "clutter": True,
+        }  # fmt: skip
+        r = c.post("/v1/score", json=body)
+        assert r.status_code == 200, r.text
+    from server.arrays import decode
+    from server.schemas import ArrayPayload
+
+    got = {k: decode(ArrayPayload(**v), k, 1 << 20) for k, v in r.json()["counts"].items()}
+    sc = Scorer()
+    for g in (g0, g1):
+        sc.add_model(_local_model(bop, g.obj_id, uploaded[g.obj_id]))
+    h = sc.add_scene(bop.observation(1, 0), delta=0.005, scoring_width=160)
+    ref = sc.score(ScoreRequest(h, mid1, poses, [Placement.of(mid0, g0.pose)], clutter=True))
+    for k, v in ref.counts.items():
+        np.testing.assert_array_equal(got[k], v, err_msg=k)
+    assert got["n_r"][0] > 0
+
+
+def _npy(a) -> bytes:
+    import io
+
+    b = io.BytesIO()
+    np.save(b, a)
+    return b.getvalue()
+
+
+def test_estimate_over_http_gives_the_local_answer(server, bop, uploaded):
+    """POST /v1/estimate on a BOP frame, with an expansion budget (reproducible): the same objects
+    and poses as perch_jax.estimate run here on the same frame and models."""
+    from perch_jax import EstimatorConfig, estimate
+
+    gts = bop.ground_truth(1, 0)
+    cfg = {"time_limit": 300, "max_expansions": 20, "grid_step": 0.08, "yaw_step_deg": 45, "polish": False}
+    ids = [uploaded[g.obj_id]["id"] for g in gts]
+    with httpx.Client(base_url=server, timeout=600) as c:
+        r = c.post("/v1/estimate", json={"frame": _frame(bop), "objects": ids, "config": cfg})
+    assert r.status_code == 200, r.text
+    remote = r.json()
+    local = estimate(bop.observation(1, 0), [_local_model(bop, g.obj_id, uploaded[g.obj_id]) for g in gts], EstimatorConfig(**cfg))
+    assert remote["status"] == local.status and remote["cost"] == pytest.approx(local.cost, abs=1e-9)
+    assert [o["model"] for o in remote["objects"]] == [o.model for o in local.objects]
+    for a, b in zip(remote["objects"], local.objects):
+        np.testing.assert_allclose(np.asarray(a["pose"]), b.pose, atol=1e-9)
+    # and the service counted it
+    text = httpx.get(server + "/metrics").text
+    assert 'perch_requests_total{route="/v1/estimate",status="200"}' in text

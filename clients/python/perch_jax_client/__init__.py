@@ -1,22 +1,161 @@
-"""Python SDK for the perch-jax service (health today; the scoring and job API follows the service)."""
+"""Python SDK for the perch-jax service: health, models, frames, scoring and estimation.
+
+    from perch_jax_client import Client
+    with Client("http://127.0.0.1:8000") as c:
+        model = c.upload_model("can.ply", units="mm", symmetry="continuous")
+        res = c.estimate(depth_png=open("000000.png", "rb").read(), depth_scale=1.0,
+                         intrinsics=dict(fx=572.4, fy=573.6, cx=325.3, cy=242.0, width=640, height=480),
+                         objects=[model["id"]], config={"time_limit": 30})
+
+Errors come back as :class:`ServiceError` with the HTTP status, the field the server named and
+its message; 429 and 503 are retried with exponential backoff (honouring Retry-After).
+Jobs, the remote scorer and an async client arrive with the rest of the service (issue 12).
+"""
 
 from __future__ import annotations
+
+import base64
+import io
+import pathlib
+import time
 
 import httpx
 
 __version__ = "0.1.0"
 
 
-class Client:
-    """A client of one perch-jax server."""
+class ServiceError(Exception):
+    """A 4xx or 5xx answer: ``status``, ``field`` (the input the server named, if any), ``message``."""
 
-    def __init__(self, base_url: str, timeout: float = 30.0):
-        self._http = httpx.Client(base_url=base_url, timeout=timeout)
+    def __init__(self, status: int, field: str | None, message: str):
+        self.status, self.field, self.message = status, field, message
+        super().__init__(f"{status}: {field + ': ' if field else ''}{message}")
+
+
+def array(a) -> dict:
+    """A numpy array in the service's wire form (base64 .npy)."""
+    import numpy as np
+
+    b = io.BytesIO()
+    np.save(b, np.ascontiguousarray(a))
+    return {"format": "npy", "data": base64.b64encode(b.getvalue()).decode()}
+
+
+def from_array(payload: dict):
+    """A numpy array from the service's wire form."""
+    import numpy as np
+
+    raw = base64.b64decode(payload["data"])
+    if payload.get("format") == "npy":
+        return np.load(io.BytesIO(raw), allow_pickle=False)
+    dt = {"float32": "<f4", "float64": "<f8", "int32": "<i4", "uint16": "<u2", "uint8": "u1", "bool": "?"}[payload["dtype"]]
+    return np.frombuffer(raw, dt).reshape(payload["shape"])
+
+
+class Client:
+    """A client of one perch-jax server (synchronous)."""
+
+    def __init__(self, base_url: str, *, api_key: str | None = None, timeout: float = 600.0, retries: int = 5, backoff: float = 0.5):
+        headers = {"X-API-Key": api_key} if api_key else {}
+        self._http = httpx.Client(base_url=base_url, timeout=timeout, headers=headers)
+        self.retries, self.backoff = retries, backoff
+
+    def _call(self, method: str, url: str, **kw):
+        for attempt in range(self.retries + 1):
+            r = self._http.request(method, url, **kw)
+            if r.status_code in (429, 503) and attempt < self.retries:
+                wait = r.headers.get("retry-after")
+                time.sleep(float(wait) if wait and wait.replace(".", "", 1).isdigit() else self.backoff * 2**attempt)
+                continue
+            if r.status_code >= 400:
+                try:
+                    body = r.json()
+                    field, msg = body.get("field"), body.get("message", r.text)
+                except ValueError:
+                    field, msg = None, r.text
+                raise ServiceError(r.status_code, field, msg)
+            return r.json() if r.content and r.headers.get("content-type", "").startswith("application/json") else None
+        raise AssertionError("unreachable")
 
     def health(self) -> dict:
-        r = self._http.get("/healthz")
-        r.raise_for_status()
-        return r.json()
+        return self._call("GET", "/v1/health")
+
+    # -- models
+    def upload_model(
+        self, path, *, name: str | None = None, units: str = "auto", symmetry: str | None = None, render_faces: int = 1000
+    ) -> dict:
+        p = pathlib.Path(path)
+        data = (
+            {"units": units, "render_faces": str(render_faces)}
+            | ({"name": name} if name else {})
+            | ({"symmetry": symmetry} if symmetry else {})
+        )
+        return self._call("POST", "/v1/models", files={"file": (p.name, p.read_bytes())}, data=data)
+
+    def models(self) -> list[dict]:
+        return self._call("GET", "/v1/models")
+
+    def model(self, model_id: str) -> dict:
+        return self._call("GET", f"/v1/models/{model_id}")
+
+    def delete_model(self, model_id: str) -> None:
+        self._call("DELETE", f"/v1/models/{model_id}")
+
+    # -- frames, scoring, estimation
+    @staticmethod
+    def frame(
+        intrinsics: dict,
+        *,
+        depth=None,
+        depth_png: bytes | None = None,
+        depth_scale: float = 1.0,
+        mask=None,
+        up=None,
+        camera_from_table=None,
+    ) -> dict:
+        """A frame body: ``depth`` ((H, W) metres, numpy) or ``depth_png`` (bytes of a 16-bit PNG)."""
+        f = {"intrinsics": dict(intrinsics)}
+        if depth_png is not None:
+            f |= {"depth_png": base64.b64encode(depth_png).decode(), "depth_scale": depth_scale}
+        if depth is not None:
+            f["depth"] = array(depth)
+        if mask is not None:
+            f["mask"] = array(mask)
+        if up is not None:
+            f["up"] = [float(x) for x in up]
+        if camera_from_table is not None:
+            f["camera_from_table"] = [[float(x) for x in row] for row in camera_from_table]
+        return f
+
+    def add_scene(self, intrinsics: dict, **frame) -> dict:
+        return self._call("POST", "/v1/scenes", json=self.frame(intrinsics, **frame))
+
+    def score(self, scene_id: str, model_ids, poses, parent=(), **options) -> dict:
+        """Cost terms of candidates (B, 4, 4) added to ``parent`` ((model_id, 4x4 pose) pairs);
+        counts and costs come back as numpy arrays."""
+        import numpy as np
+
+        ids = [model_ids] if isinstance(model_ids, str) else list(model_ids)
+        par = [{"model_id": m, "pose": [float(x) for x in np.asarray(p).reshape(-1)]} for m, p in parent]
+        body = {"scene_id": scene_id, "model_ids": ids, "poses": array(poses), "parent": par} | options
+        r = self._call("POST", "/v1/score", json=body)
+        r["counts"] = {k: from_array(v) for k, v in r["counts"].items()}
+        r["cost"] = from_array(r["cost"])
+        if r.get("residual") is not None:
+            r["residual"] = from_array(r["residual"])
+        return r
+
+    def estimate(
+        self, objects, *, scene_id: str | None = None, intrinsics: dict | None = None, config: dict | None = None, **frame
+    ) -> dict:
+        """Poses of ``objects`` (model ids; repeat one for replicates) in a registered scene or a
+        frame given here (as :meth:`frame`); ``config``: fields of perch_jax.EstimatorConfig."""
+        body = {"objects": list(objects), "config": config or {}}
+        if scene_id is not None:
+            body["scene_id"] = scene_id
+        else:
+            body["frame"] = self.frame(intrinsics, **frame)
+        return self._call("POST", "/v1/estimate", json=body)
 
     def close(self) -> None:
         self._http.close()
