@@ -7,6 +7,10 @@ library's own InputError message; an unknown id is a 404.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import json
+import pathlib
 import threading
 import time
 
@@ -14,7 +18,7 @@ import jax
 import numpy as np
 from fastapi import FastAPI, File, Form, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse, PlainTextResponse, Response, StreamingResponse
 from prometheus_client import generate_latest
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -23,19 +27,37 @@ import perch_jax
 from perch_jax.errors import InputError, NotFoundError
 from server import arrays, frames
 from server import schemas as S
+from server.jobs import JobStore, Worker, check_state
 from server.metrics import Metrics
+from server.rpc import Sessions
 from server.settings import Settings
 from server.store import ModelStore, SceneStore
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings or Settings()
-    app = FastAPI(title="perch-jax", version=perch_jax.__version__, description="Multi-object pose estimation by deliberative perception")
+    jobs = JobStore(settings.data_dir)
+    worker_box: dict = {}
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app):
+        worker_box["w"] = w = Worker(jobs, lambda spec, frame: _job_frame(spec, frame))
+        w.start()
+        yield
+        w.stop()
+
+    app = FastAPI(
+        title="perch-jax",
+        version=perch_jax.__version__,
+        description="Multi-object pose estimation by deliberative perception",
+        lifespan=lifespan,
+    )
     models = ModelStore(settings.data_dir)
     scenes = SceneStore(settings.max_scenes, on_drop=lambda f: _forget(f))
     metrics = Metrics()
-    state = {"running": 0}
+    state = {"running": 0, "waiting": 0}
     lock = threading.Lock()
+    slots = threading.BoundedSemaphore(max(1, settings.max_running))
     scorer_box: dict = {}
 
     def scorer():
@@ -46,6 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 scorer_box["s"] = Scorer()
             return scorer_box["s"]
 
+    sessions = Sessions(settings.max_scorer_sessions, models)
     app.state.settings, app.state.models, app.state.scenes, app.state.metrics = settings, models, scenes, metrics
 
     @app.exception_handler(InputError)
@@ -55,6 +78,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(NotFoundError)
     async def _not_found(request: Request, e: NotFoundError):
         return JSONResponse({"field": e.field, "message": str(e)}, status_code=404)
+
+    @app.exception_handler(Busy)
+    async def _busy(request: Request, e: Busy):
+        return JSONResponse({"field": None, "message": str(e)}, status_code=429, headers={"Retry-After": str(e.retry_after)})
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, e: StarletteHTTPException):  # unknown routes, wrong methods
@@ -94,12 +121,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         devs = jax.devices()
         return S.Health(
             status="ok", version=perch_jax.__version__, jax=jax.__version__, backend=jax.default_backend(),
-            devices=[f"{d.platform}:{d.device_kind}" for d in devs], queue_depth=state["running"], models=len(models), scenes=len(scenes),
+            devices=[f"{d.platform}:{d.device_kind}" for d in devs], queue_depth=state["running"] + state["waiting"], models=len(models), scenes=len(scenes),
         )  # fmt: skip
 
     @app.get("/metrics")
     def prometheus() -> Response:
-        metrics.queue.set(state["running"])
+        metrics.queue.set(state["running"] + state["waiting"])
+        counts = jobs.counts()
+        for st in ("queued", "running", "done", "cancelled", "failed"):
+            metrics.jobs.labels(st).set(counts.get(st, 0))
         return Response(generate_latest(metrics.registry), media_type="text/plain; version=0.0.4")
 
     # -- models ----------------------------------------------------------------------------
@@ -110,16 +140,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         name: str | None = Form(None),
         units: str = Form("auto", description='"m", "mm" or "auto"'),
         symmetry: str | None = Form(None, description='"none", "continuous[:x,y,z]", "discrete:n[:x,y,z]"'),
-        render_faces: int | None = Form(1000),
+        render_faces: str = Form("1000", description='decimate the render mesh to about this many faces; "none": render it as it is'),
     ) -> dict:
         data = await file.read(settings.max_upload_bytes + 1)
         if len(data) > settings.max_upload_bytes:
             raise InputError("file", f"over the limit of {settings.max_upload_bytes} bytes")
         if units not in ("m", "mm", "auto"):
             raise InputError("units", f'must be "m", "mm" or "auto", got {units!r}')
-        return await run_in_threadpool(
-            models.add, file.filename or "", data, name=name, units=units, symmetry=symmetry, render_faces=render_faces
-        )
+        if render_faces.strip().lower() == "none":
+            faces = None
+        elif render_faces.strip().isdigit():
+            faces = int(render_faces)
+        else:
+            raise InputError("render_faces", f'must be a whole number or "none", got {render_faces!r}')
+        return await run_in_threadpool(models.add, file.filename or "", data, name=name, units=units, symmetry=symmetry, render_faces=faces)
 
     @app.get("/v1/models", response_model=list[S.ModelInfo])
     def list_models() -> list:
@@ -184,36 +218,197 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             for h in f["handles"].values():
                 scorer_box["s"].drop_scene(h)
 
+    # -- the scorer, remotely (perch_jax_client.RemoteScorer) ---------------------------------
+
+    @app.post("/v1/scorer", response_model=S.ScorerSession, status_code=201)
+    def open_session() -> dict:
+        return {"session": sessions.open()}
+
+    @app.delete("/v1/scorer/{session}", status_code=204)
+    def close_session(session: str) -> Response:
+        sessions.close(session)
+        return Response(status_code=204)
+
+    @app.post("/v1/scorer/{session}/{method}")
+    def scorer_call(session: str, method: str, call: S.ScorerCall) -> JSONResponse:
+        """``Scorer.<method>(*args, **kwargs)`` in the session's scorer; the answer in wire form."""
+        out = sessions.call(session, method, call.model_dump(), 16 * settings.max_score_batch * 64)
+        return JSONResponse(out)
+
     # -- estimation ------------------------------------------------------------------------
 
-    @app.post("/v1/estimate", response_model=S.EstimateResponse)
-    def estimate(req: S.EstimateRequest) -> dict:
+    def _config(options: S.EstimatorOptions):
         from perch_jax import EstimatorConfig
-        from perch_jax import estimate as run
 
-        if (req.frame is None) == (req.scene_id is None):
-            raise InputError("frame", "give exactly one of frame and scene_id")
-        f = frames.from_request(req.frame, settings.max_image_pixels) if req.frame is not None else scenes.get(req.scene_id)
-        opts = req.config.model_dump(exclude_none=True)
+        opts = options.model_dump(exclude_none=True)
         if "alpha_sweep" in opts:
             opts["alpha_sweep"] = tuple(opts["alpha_sweep"])
         tl = opts.get("time_limit", EstimatorConfig().time_limit)
         if tl is None or tl > settings.max_time_limit:
             raise InputError("config.time_limit", f"must be at most {settings.max_time_limit} s on this server, got {tl}")
         cfg = EstimatorConfig(**opts)
-        objs = [models.get(m) for m in req.objects]
+        cfg.validate()
+        return cfg
+
+    @contextlib.contextmanager
+    def turn(queue: bool):
+        """A turn on the device: at most ``max_running`` estimates at once. A request (``queue``)
+        waits behind at most ``max_waiting`` others, else Busy (429, Retry-After); job frames
+        always wait."""
         with lock:
+            if queue and state["waiting"] >= settings.max_waiting:
+                raise Busy(f"{state['waiting']} estimates are waiting; try again later", retry_after=max(1, 5 * state["waiting"]))
+            state["waiting"] += 1
+        slots.acquire()
+        with lock:
+            state["waiting"] -= 1
             state["running"] += 1
         try:
-            res = run(f["observation"], objs, cfg, camera_from_table=f["camera_from_table"], up=f["up"])
+            yield
         finally:
             with lock:
                 state["running"] -= 1
-        out = res.to_dict()
-        out["bound"] = out["bound"] if np.isfinite(out["bound"]) else None
-        return _finite(out)
+            slots.release()
+
+    def _estimate(f: dict, objects: list[str], cfg, queue: bool = True) -> dict:
+        from perch_jax import estimate as run
+
+        objs = [models.get(m) for m in objects]
+        with turn(queue):
+            res = run(f["observation"], objs, cfg, camera_from_table=f["camera_from_table"], up=f["up"])
+        return _finite(res.to_dict())
+
+    @app.post("/v1/estimate", response_model=S.EstimateResponse)
+    def estimate(req: S.EstimateRequest) -> dict:
+        if (req.frame is None) == (req.scene_id is None):
+            raise InputError("frame", "give exactly one of frame and scene_id")
+        cfg = _config(req.config)
+        f = frames.from_request(req.frame, settings.max_image_pixels) if req.frame is not None else scenes.get(req.scene_id)
+        return _estimate(f, req.objects, cfg)
+
+    # -- jobs ------------------------------------------------------------------------------
+
+    def _bop_root(rel: str) -> pathlib.Path:
+        base = pathlib.Path(settings.data_dir).resolve()
+        root = (base / rel).resolve()
+        if base not in root.parents and root != base:
+            raise InputError("bop", "must be a folder inside the server's data dir")
+        if not (root / "models").is_dir():
+            raise InputError("bop", f"{rel!r} is not a BOP dataset under the data dir (no models/ folder)")
+        return root
+
+    def _job_frame(spec: dict, frame: dict) -> dict:
+        """One frame of a job (the worker's call): its answer as JSON, with BOP result rows
+        (``estimates``: obj_id, score 1 / (1 + edge cost), pose, time)."""
+        cfg = _config(S.EstimatorOptions(**spec["config"]))
+        t0 = time.perf_counter()
+        if "bop" in frame:
+            from perch_jax.data.bop import BopDataset
+            from perch_jax.estimation.dataset import estimate_image
+
+            ds = BopDataset(_bop_root(frame["bop"]))
+            s, i = frame["scene_id"], frame["im_id"]
+            ids = frame["obj_ids"] or [g.obj_id for g in ds.ground_truth(s, i)]
+            with turn(queue=False):
+                res, ests, dt = estimate_image(ds, s, i, ids, cfg)
+            rows = [{"obj_id": e.obj_id, "score": e.score, "pose": e.pose.tolist(), "time": e.time} for e in ests]
+            return _finite({"scene_id": s, "im_id": i, "status": res.status, "cost": res.cost, "estimates": rows})
+        u = S.UploadedFrame(**frame)
+        out = _estimate(frames.from_request(u.frame, settings.max_image_pixels), u.objects, cfg, queue=False)
+        dt = time.perf_counter() - t0
+        obj_of = dict(zip(u.objects, u.obj_ids or [0] * len(u.objects)))
+        rows = [
+            {"obj_id": obj_of[o["model"]], "score": 1.0 / (1.0 + max(o["cost"], 0.0)) if o["cost"] is not None else 0.0, "pose": o["pose"], "time": dt}
+            for o in out["objects"]
+        ]  # fmt: skip
+        return {"scene_id": u.scene_id, "im_id": u.im_id, "status": out["status"], "cost": out["cost"], "estimates": rows, "result": out}
+
+    @app.post("/v1/jobs", response_model=S.JobInfo, status_code=201)
+    def submit(req: S.JobRequest) -> dict:
+        if (req.bop is None) == (req.frames is None):
+            raise InputError("bop", "give exactly one of bop (a folder under the data dir) and frames")
+        _config(req.config)  # bad options fail now, not in every frame
+        spec = {"config": req.config.model_dump(exclude_none=True)}
+        if req.bop is not None:
+            from perch_jax.data.bop import BopDataset
+
+            ds = BopDataset(_bop_root(req.bop))
+            scene_ids = ds.scene_ids() if req.scene_ids is None else req.scene_ids
+            todo = [{"bop": req.bop, "scene_id": s, "im_id": i, "obj_ids": req.obj_ids} for s in scene_ids for i in ds.image_ids(s)]
+            spec |= {"bop": req.bop, "scene_ids": req.scene_ids, "obj_ids": req.obj_ids}
+        else:
+            for k, u in enumerate(req.frames):  # check every frame and model now
+                frames.from_request(u.frame, settings.max_image_pixels)
+                for m in u.objects:
+                    models.info(m)
+                if u.obj_ids is not None and len(u.obj_ids) != len(u.objects):
+                    raise InputError(f"frames.{k}.obj_ids", f"give one per object ({len(u.objects)}), got {len(u.obj_ids)}")
+            todo = [u.model_dump() for u in req.frames]
+        if not todo:
+            raise InputError("scene_ids", "selects no images")
+        jid = jobs.create(spec, todo)
+        if "w" in worker_box:
+            worker_box["w"].wake()
+        return jobs.get(jid)
+
+    @app.get("/v1/jobs", response_model=list[S.JobInfo])
+    def list_jobs(state: str | None = None, limit: int = 100) -> list:
+        check_state(state)
+        if not 1 <= limit <= 1000:
+            raise InputError("limit", f"must be between 1 and 1000, got {limit}")
+        return [j for j in jobs.list(limit) if state is None or j["state"] == state]
+
+    @app.get("/v1/jobs/{job_id}", response_model=S.JobInfo)
+    def job(job_id: str) -> dict:
+        return jobs.get(job_id)
+
+    @app.get("/v1/jobs/{job_id}/result", responses={200: {"content": {"application/json": {}, "text/csv": {}}}})
+    def job_result(job_id: str, request: Request):
+        out = jobs.results(job_id)
+        if "text/csv" in request.headers.get("accept", ""):
+            from perch_jax.data.bop import Estimate, results_csv
+
+            rows = [
+                Estimate(r["scene_id"], r["im_id"], e["obj_id"], e["score"], np.asarray(e["pose"]), e["time"])
+                for r in out if r["ok"] and "estimates" in r for e in r["estimates"]
+            ]  # fmt: skip
+            return PlainTextResponse(results_csv(rows), media_type="text/csv")
+        return {"job": jobs.get(job_id), "frames": out}
+
+    @app.get("/v1/jobs/{job_id}/events")
+    async def job_events(job_id: str):
+        """Server-sent events: ``progress`` (the job's state and frames done) whenever it changes,
+        and ``end`` when the job is done, cancelled or failed."""
+        jobs.get(job_id)
+
+        async def stream():
+            last = None
+            while True:
+                j = await run_in_threadpool(jobs.get, job_id)
+                now = (j["state"], j["frames_done"])
+                if now != last:
+                    last = now
+                    yield f"event: progress\ndata: {json.dumps({k: j[k] for k in ('id', 'state', 'frames', 'frames_done', 'frames_failed')})}\n\n"
+                if j["state"] in ("done", "cancelled", "failed"):
+                    yield f"event: end\ndata: {json.dumps({'state': j['state']})}\n\n"
+                    return
+                await asyncio.sleep(0.5)
+
+        return StreamingResponse(stream(), media_type="text/event-stream")
+
+    @app.delete("/v1/jobs/{job_id}", response_model=S.JobInfo)
+    def cancel(job_id: str) -> dict:
+        jobs.get(job_id)
+        jobs.set_state(job_id, "cancelled", only_from=("queued", "running"))
+        return jobs.get(job_id)
 
     return app
+
+
+class Busy(Exception):
+    def __init__(self, message: str, retry_after: int):
+        super().__init__(message)
+        self.retry_after = retry_after
 
 
 def _finite(x):

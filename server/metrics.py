@@ -17,4 +17,5 @@ class Metrics:
             "perch_scorer_batch_hypotheses", "hypotheses per scorer call", registry=self.registry,
             buckets=(1, 8, 64, 256, 1024, 4096, 16384, 65536),
         )  # fmt: skip
+        self.jobs = Gauge("perch_jobs", "jobs by state", ["state"], registry=self.registry)
         self.queue = Gauge("perch_queue_depth", "estimates waiting or running", registry=self.registry)

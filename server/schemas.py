@@ -64,6 +64,7 @@ class ModelInfo(BaseModel):
     resting_poses: int
     symmetry: str
     source_file: str
+    content_hash: str | None = Field(default=None, description="perch_jax's preprocessing digest (ObjectModel.content_hash)")
 
 
 class PlacementIn(BaseModel):
@@ -194,3 +195,52 @@ class Health(BaseModel):
 class ErrorBody(BaseModel):
     field: str | None
     message: str
+
+
+class UploadedFrame(BaseModel):
+    """One frame of a job, and the ids a BOP results CSV names it by (``obj_ids``: one per
+    entry of ``objects``; default 0)."""
+
+    model_config = ConfigDict(extra="forbid")
+    frame: Frame
+    objects: list[str] = Field(min_length=1, max_length=64, description="model ids; repeat one for replicates")
+    scene_id: int = 0
+    im_id: int = 0
+    obj_ids: list[int] | None = None
+
+
+class JobRequest(BaseModel):
+    """Frames to estimate, one after another: every image of a BOP folder under the server's data
+    dir (``bop``, optionally only ``scene_ids``; the objects are ``obj_ids`` or each image's ground
+    truth's), or ``frames`` uploaded with the job. ``config``: as for /v1/estimate."""
+
+    model_config = ConfigDict(extra="forbid")
+    bop: str | None = None
+    scene_ids: list[int] | None = None
+    obj_ids: list[int] | None = None
+    frames: list[UploadedFrame] | None = Field(default=None, max_length=1000)
+    config: EstimatorOptions = Field(default_factory=EstimatorOptions)
+
+
+class JobInfo(BaseModel):
+    id: str
+    state: str
+    created: float
+    updated: float
+    frames: int
+    frames_done: int
+    frames_failed: int
+    error: str | None
+    spec: dict
+
+
+class ScorerCall(BaseModel):
+    """One call of the Scorer interface, its arguments in the wire form of perch_jax_client.wire."""
+
+    model_config = ConfigDict(extra="forbid")
+    args: list = Field(default_factory=list)
+    kwargs: dict = Field(default_factory=dict)
+
+
+class ScorerSession(BaseModel):
+    session: str

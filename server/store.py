@@ -67,7 +67,7 @@ class ModelStore:
         return {
             "id": m["id"], "name": m["name"], "units": s["units"], "diameter_m": s["diameter_m"], "extents_m": s["extents_m"],
             "faces": s["faces"], "render_faces": s["render_faces"], "resting_poses": s["resting_poses"], "symmetry": m["symmetry"],
-            "source_file": m["source_file"],
+            "source_file": m["source_file"], "content_hash": s.get("content_hash"),
         }  # fmt: skip
 
     def list(self) -> list[dict]:
@@ -109,7 +109,7 @@ def _summary(model: ObjectModel) -> dict:
     s = model.summary()
     return {
         "units": s["units"], "diameter_m": round(float(model.diameter), 5), "extents_m": s["extents_m"], "faces": s["faces"],
-        "render_faces": s["render_faces"], "resting_poses": s["resting_poses"],
+        "render_faces": s["render_faces"], "resting_poses": s["resting_poses"], "content_hash": model.content_hash,
     }  # fmt: skip
 
 

@@ -172,3 +172,23 @@ def test_checker_sees_a_wrong_way_import(tmp_path):
     p.write_text("def f():\n    from perch_jax.scoring.scorer import Scorer\n")
     known = set(modules())
     assert imports_of(p, "perch_jax.geometry.x", known) == {"perch_jax.scoring.scorer"}
+
+
+def test_docker_images_keep_in_step_with_the_project():
+    """The images copy every package pyproject.toml installs, run a command the CLI has, and the
+    compose file builds the two Dockerfiles there are."""
+    import re
+    import tomllib
+
+    from perch_jax.cli.main import COMMANDS
+
+    include = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
+    for name in ("Dockerfile", "Dockerfile.cuda"):
+        text = (ROOT / "docker" / name).read_text()
+        for pkg in include:
+            assert f"COPY {pkg.rstrip('*')} " in text, (name, pkg)
+        cmd = re.search(r'^CMD \["perch-jax", "(\w+)"', text, re.M)
+        assert cmd and cmd.group(1) in COMMANDS, name
+    compose = (ROOT / "docker" / "compose.yaml").read_text()
+    assert "dockerfile: docker/Dockerfile}" in compose and "dockerfile: docker/Dockerfile.cuda}" in compose
+    assert "serve:" in (ROOT / "Makefile").read_text()

@@ -23,6 +23,14 @@ def add_parser(sub) -> None:
         help="X,Y,Z: roughly where 'up' is in the camera frame, e.g. 0,-1,0 for image-up, --up=-X,.. when it starts with a minus (default: found from the frame)",
     )
     x.add_argument("--camera-from-table", help="JSON file: the 4x4 camera-from-table transform (m, +z up); skips table finding")
+    add_search_options(x)
+    x.add_argument("--out", required=True, help="results CSV (BOP format)")
+    x.add_argument("--server", help="URL of a perch-jax service: estimate there (models and the frame are uploaded)")
+    x.set_defaults(fn=run)
+
+
+def add_search_options(x) -> None:
+    """The estimator's options, shared by ``estimate`` and ``submit``."""
     x.add_argument("--clutter", type=float, help="C-PERCH clutter penalty alpha (implies --method cperch for perch)")
     x.add_argument("--w", type=float, default=2.0, help="suboptimality bound of the search (default 2)")
     x.add_argument("--time-limit", type=float, default=30.0, help="seconds (default 30)")
@@ -33,8 +41,20 @@ def add_parser(sub) -> None:
     x.add_argument("--detections", help="JSON list of {label, box: [x0, y0, x1, y1], confidence} for d2p")
     x.add_argument("--grid-step", type=float, default=0.04, help="x-y discretisation in metres (default 0.04)")
     x.add_argument("--yaw-step", type=float, default=22.5, help="yaw discretisation in degrees (default 22.5)")
-    x.add_argument("--out", required=True, help="results CSV (BOP format)")
-    x.set_defaults(fn=run)
+
+
+def config_of(args):
+    """The EstimatorConfig of the search options."""
+    from perch_jax.estimation.config import EstimatorConfig
+
+    detections = _detections(args.detections) if args.detections else None
+    cfg = EstimatorConfig(
+        method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
+        detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step,
+    )  # fmt: skip
+    if args.clutter is not None and args.method == "perch":
+        cfg.method = "cperch"
+    return cfg
 
 
 def _mask(path: str) -> np.ndarray:
@@ -72,7 +92,6 @@ def _camera_from_table(path: str) -> np.ndarray:
 
 def run(args) -> int:
     from perch_jax.data.bop import BopDataset, write_results
-    from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.dataset import estimate_image
 
     ds = BopDataset(args.bop)
@@ -81,23 +100,27 @@ def run(args) -> int:
         raise InputError("im_id", f"image {args.im_id} is not in scene {args.scene_id}")
     obj_ids = parse_ids(args.obj_ids, "obj_ids") if args.obj_ids else [g.obj_id for g in ds.ground_truth(args.scene_id, args.im_id)]
     mask = _mask(args.mask) if args.mask else None
-    detections = _detections(args.detections) if args.detections else None
-    cfg = EstimatorConfig(
-        method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
-        detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step,
-    )  # fmt: skip
-    if args.clutter is not None and args.method == "perch":
-        cfg.method = "cperch"
+    cfg = config_of(args)
     table = {}
     if args.camera_from_table:
         table["camera_from_table"] = _camera_from_table(args.camera_from_table)
     if args.up:
         table["up"] = parse_floats(args.up, 3, "up")
-    res, ests, dt = estimate_image(ds, args.scene_id, args.im_id, obj_ids, cfg, mask=mask, progress=say, **table)
+    if args.server:
+        from perch_jax.cli.remote import estimate_remote
+
+        r, ests, dt = estimate_remote(args.server, ds, args.scene_id, args.im_id, obj_ids, cfg, mask=mask, **table)
+        objs = [(f"obj_{e.obj_id:06d}", o["x"], o["y"], o["yaw"], o["rest"], o["cost"]) for e, o in zip(ests, r["objects"])]
+        status, cost, bound, not_found = r["status"], r["cost"], r["bound"], r["stats"].get("not_found")
+    else:
+        res, ests, dt = estimate_image(ds, args.scene_id, args.im_id, obj_ids, cfg, mask=mask, progress=say, **table)
+        objs = [(o.model, o.x, o.y, o.yaw, o.rest, o.cost) for o in res.objects]
+        status, cost, bound, not_found = res.status, res.cost, res.bound, res.stats.get("not_found")
     write_results(args.out, ests)
-    for o in res.objects:
-        say(f"{o.model}: x {o.x:+.3f} y {o.y:+.3f} m, yaw {np.degrees(o.yaw):+6.1f} deg, rest {o.rest}, cost {o.cost:.3f}")
-    if res.stats.get("not_found"):
-        say(f"not found: {', '.join(res.stats['not_found'])}")
-    print(f"{args.out}: {len(ests)} estimates, status {res.status}, cost {res.cost:.4f}, bound {res.bound:.3g}, {dt:.1f} s")
+    for name, x, y, yaw, rest, c in objs:
+        say(f"{name}: x {x:+.3f} y {y:+.3f} m, yaw {np.degrees(yaw):+6.1f} deg, rest {rest}, cost {float('inf') if c is None else c:.3f}")
+    if not_found:
+        say(f"not found: {', '.join(not_found)}")
+    bound = float("inf") if bound is None else bound
+    print(f"{args.out}: {len(ests)} estimates, status {status}, cost {cost:.4f}, bound {bound:.3g}, {dt:.1f} s")
     return 0

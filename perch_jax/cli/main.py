@@ -14,7 +14,7 @@ import sys
 from perch_jax.errors import PerchError
 
 # command modules, in the order of ``perch-jax --help``
-COMMANDS = ("render", "bench", "demo", "synth", "evaluate", "estimate", "model", "serve")
+COMMANDS = ("render", "bench", "demo", "synth", "evaluate", "estimate", "model", "serve", "submit", "job")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,6 +37,15 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as e:  # the commands over the service: its answers and an unreachable server
+        kind = type(e).__module__.split(".")[0]
+        if kind == "perch_jax_client":  # ServiceError: a 4xx names the field, as a local error does
+            print(f"error: {e.field + ': ' if e.field else ''}{e.message} (HTTP {e.status})", file=sys.stderr)
+            return 2 if 400 <= e.status < 500 else 1
+        if kind == "httpx":
+            print(f"error: server: {e}", file=sys.stderr)
+            return 1
+        raise
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import pathlib
 
@@ -253,26 +254,33 @@ class Estimate:
     time: float = -1.0
 
 
+def results_csv(estimates) -> str:
+    """Estimates as the text of a BOP results CSV."""
+    f = io.StringIO(newline="")
+    w = csv.writer(f)
+    w.writerow(CSV_HEADER)
+    for e in estimates:
+        R, t = pose_to_bop(e.pose)
+        w.writerow(
+            [
+                int(e.scene_id),
+                int(e.im_id),
+                int(e.obj_id),
+                f"{e.score:.6f}",
+                " ".join(f"{x:.9g}" for x in R),
+                " ".join(f"{x:.6f}" for x in t),
+                f"{e.time:.4f}",
+            ]
+        )
+    return f.getvalue()
+
+
 def write_results(path, estimates) -> None:
     """Write estimates as a BOP results CSV (atomically: a reader never sees half a file)."""
     p = pathlib.Path(path)
     tmp = p.with_suffix(p.suffix + ".tmp")
     with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(CSV_HEADER)
-        for e in estimates:
-            R, t = pose_to_bop(e.pose)
-            w.writerow(
-                [
-                    int(e.scene_id),
-                    int(e.im_id),
-                    int(e.obj_id),
-                    f"{e.score:.6f}",
-                    " ".join(f"{x:.9g}" for x in R),
-                    " ".join(f"{x:.6f}" for x in t),
-                    f"{e.time:.4f}",
-                ]
-            )
+        f.write(results_csv(estimates))
     tmp.replace(p)
 
 

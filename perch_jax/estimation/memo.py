@@ -79,7 +79,7 @@ def update_counts(tree, c: dict, prev: Batch, name: str, parent: list, box, poly
     k = prev.counts[name]
     if box is not None:
         # outside residual mode the counts read the parent depth only where the candidate is drawn
-        b = tree.scorer.candidates(c["cid"])["boxes_np"]
+        b = tree.scorer.candidate_boxes(c["cid"])
         hit = (b[:, 0] < box[2]) & (b[:, 2] > box[0]) & (b[:, 1] < box[3]) & (b[:, 3] > box[1]) & ~coll
         stale = np.flatnonzero(hit)
         if stale.size:

@@ -250,9 +250,7 @@ class SceneTree:
         c = self.cand[name]
         pl = self.placements(parent)
         # visible points of the candidate given the parent: memoised render vs the parent depth
-        cd = self.scorer.candidates(c["cid"])
-        D = np.asarray(cd["depth"][i])
-        r0, c0 = cd["origins_np"][i]
+        D, (r0, c0) = self.scorer.candidate_render(c["cid"], i)
         h, w = D.shape
         Dp = self.scorer.compose(self.scene, pl)[r0 : r0 + h, c0 : c0 + w]
         vis = np.isfinite(D) & (D < Dp)

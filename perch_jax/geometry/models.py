@@ -94,6 +94,7 @@ class ObjectModel:
     units: str
     content_hash: str
     source: str = ""
+    render_faces: int | None = DEFAULT_RENDER_FACES  # the decimation target it was loaded with
 
     @property
     def diameter(self) -> float:
@@ -363,7 +364,7 @@ def load_model(
             render.error["mean"],
             render.error["max"],
         )
-    return ObjectModel(name, mesh, render, volume, resting, symmetry, units_used, digest, source)
+    return ObjectModel(name, mesh, render, volume, resting, symmetry, units_used, digest, source, render_faces)
 
 
 def _diameter(v: np.ndarray) -> float:

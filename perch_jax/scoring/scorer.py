@@ -445,10 +445,25 @@ class Scorer:
         return jnp.concatenate(out_d), np.concatenate(out_o), np.concatenate(out_b)
 
     def candidates(self, cid: str) -> dict:
+        """A candidate set's internals (device arrays included); see candidate_boxes and
+        candidate_render for what a search needs of it."""
         try:
             return self._cands[cid]
         except KeyError:
             raise NotFoundError("candidates", cid) from None
+
+    def candidate_boxes(self, cid: str) -> np.ndarray:
+        """(N, 4) int64 half-open scoring-image boxes (r0, c0, r1, c1) each candidate covers."""
+        return self.candidates(cid)["boxes_np"]
+
+    def candidate_render(self, cid: str, index: int) -> tuple[np.ndarray, tuple[int, int]]:
+        """((h, w) float32 depth, inf where empty; its (row, column) origin) of one candidate's
+        memoised render, as the set was rendered (no rendering happens)."""
+        c = self.candidates(cid)
+        if not 0 <= int(index) < c["n"]:
+            raise InputError("index", f"must be in [0, {c['n']}), got {index}")
+        r, col = c["origins_np"][int(index)]
+        return np.asarray(c["depth"][int(index)]), (int(r), int(col))
 
     def subset_candidates(self, cid: str, indices) -> str:
         """A new candidate set of rows ``indices`` (increasing, unique) of ``cid``, from its

@@ -5,45 +5,20 @@ a client gets for bad input."""
 from __future__ import annotations
 
 import base64
-import os
-import socket
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
 
+from tests.server.conftest import start_server, stop_server
+
 httpx = pytest.importorskip("httpx")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    data = tmp_path_factory.mktemp("perch-data")
-    port = _free_port()
-    env = dict(os.environ, PERCH_DATA_DIR=str(data), PERCH_JAX_MAX_REQUEST_BYTES=str(8 << 20))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "uvicorn", "server.app:create_app", "--factory", "--host", "127.0.0.1", "--port", str(port)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-    )  # fmt: skip
-    url = f"http://127.0.0.1:{port}"
-    for _ in range(300):
-        try:
-            httpx.get(url + "/healthz", timeout=1)
-            break
-        except httpx.HTTPError:
-            if proc.poll() is not None:
-                raise RuntimeError(proc.stdout.read().decode()) from None
-            time.sleep(0.1)
+    proc, url = start_server(tmp_path_factory.mktemp("perch-data"), PERCH_JAX_MAX_REQUEST_BYTES=8 << 20)
     yield url
-    proc.terminate()
-    proc.wait(10)
+    stop_server(proc)
 
 
 @pytest.fixture(scope="module")
@@ -199,23 +174,48 @@ def _npy(a) -> bytes:
     return b.getvalue()
 
 
-def test_estimate_over_http_gives_the_local_answer(server, bop, uploaded):
-    """POST /v1/estimate on a BOP frame, with an expansion budget (reproducible): the same objects
-    and poses as perch_jax.estimate run here on the same frame and models."""
+def test_estimate_cli_over_the_service_gives_the_local_answer(server, bop, uploaded, tmp_path, capsys):
+    """``perch-jax estimate --server`` (models and frame uploaded, estimated there) writes the same
+    BOP results, poses to the printed digit, as ``perch-jax estimate`` here, with an expansion
+    budget (reproducible); the service counts the request in /metrics."""
+    import csv
+
+    from perch_jax.cli.main import main
+
+    base = ["estimate", "--bop", str(bop.root), "--scene-id", "1", "--im-id", "0", "--max-expansions", "20", "--grid-step", "0.08"]
+    base += ["--yaw-step", "45", "--time-limit", "300"]
+    assert main([*base, "--out", str(tmp_path / "local.csv")]) == 0
+    assert main([*base, "--out", str(tmp_path / "remote.csv"), "--server", server]) == 0
+    rows = [list(csv.reader(open(tmp_path / f"{w}.csv"))) for w in ("local", "remote")]
+    assert rows[0][0] == rows[1][0] and len(rows[0]) == len(rows[1]) > 1
+    for a, b in zip(rows[0][1:], rows[1][1:]):
+        assert a[:6] == b[:6]  # scene, image, object, score, R, t; not the time
+    text = httpx.get(server + "/metrics").text
+    assert 'perch_requests_total{route="/v1/estimate",status="200"}' in text
+    # an unreachable server and a bad option are errors naming what is wrong, not tracebacks
+    capsys.readouterr()
+    assert main([*base, "--out", str(tmp_path / "x.csv"), "--server", "http://127.0.0.1:9"]) == 1
+    assert "error: server:" in capsys.readouterr().err
+    assert main([*base[:-2], "--time-limit", "100000", "--out", str(tmp_path / "x.csv"), "--server", server]) == 2
+    assert "config.time_limit" in capsys.readouterr().err
+
+
+def test_remote_scorer_runs_the_search_here_and_the_scoring_there(server, bop):
+    """perch_jax.estimate(..., scorer=RemoteScorer(url)): the search loop in this process, every
+    scoring call (rendering, cost terms, ICP) on the server; the same answer as in-process."""
+    from perch_jax_client import RemoteScorer
+
     from perch_jax import EstimatorConfig, estimate
 
     gts = bop.ground_truth(1, 0)
-    cfg = {"time_limit": 300, "max_expansions": 20, "grid_step": 0.08, "yaw_step_deg": 45, "polish": False}
-    ids = [uploaded[g.obj_id]["id"] for g in gts]
-    with httpx.Client(base_url=server, timeout=600) as c:
-        r = c.post("/v1/estimate", json={"frame": _frame(bop), "objects": ids, "config": cfg})
-    assert r.status_code == 200, r.text
-    remote = r.json()
-    local = estimate(bop.observation(1, 0), [_local_model(bop, g.obj_id, uploaded[g.obj_id]) for g in gts], EstimatorConfig(**cfg))
-    assert remote["status"] == local.status and remote["cost"] == pytest.approx(local.cost, abs=1e-9)
-    assert [o["model"] for o in remote["objects"]] == [o.model for o in local.objects]
-    for a, b in zip(remote["objects"], local.objects):
-        np.testing.assert_allclose(np.asarray(a["pose"]), b.pose, atol=1e-9)
-    # and the service counted it
-    text = httpx.get(server + "/metrics").text
-    assert 'perch_requests_total{route="/v1/estimate",status="200"}' in text
+    models = [bop.load_model(g.obj_id) for g in gts]
+    cfg = EstimatorConfig(time_limit=None, max_expansions=15, grid_step=0.08, yaw_step_deg=45, polish=False)
+    local = estimate(bop.observation(1, 0), models, cfg)
+    with RemoteScorer(server) as rs:
+        remote = estimate(bop.observation(1, 0), models, cfg, scorer=rs)
+        assert rs.calls > 10
+    assert remote.status == local.status and remote.cost == pytest.approx(local.cost, abs=1e-12)
+    assert [o.model for o in remote.objects] == [o.model for o in local.objects]
+    for a, b in zip(remote.objects, local.objects):
+        np.testing.assert_allclose(a.pose, b.pose, atol=1e-12)
+    np.testing.assert_array_equal(remote.depth, local.depth)

@@ -9,7 +9,7 @@
 
 Errors come back as :class:`ServiceError` with the HTTP status, the field the server named and
 its message; 429 and 503 are retried with exponential backoff (honouring Retry-After).
-Jobs, the remote scorer and an async client arrive with the rest of the service (issue 12).
+The remote scorer and an async client are not written yet (issue 12).
 """
 
 from __future__ import annotations
@@ -82,11 +82,12 @@ class Client:
 
     # -- models
     def upload_model(
-        self, path, *, name: str | None = None, units: str = "auto", symmetry: str | None = None, render_faces: int = 1000
+        self, path, *, name: str | None = None, units: str = "auto", symmetry: str | None = None, render_faces: int | None = 1000
     ) -> dict:
+        """Upload a mesh file; ``render_faces`` None renders the mesh as it is (no decimation)."""
         p = pathlib.Path(path)
         data = (
-            {"units": units, "render_faces": str(render_faces)}
+            {"units": units, "render_faces": "none" if render_faces is None else str(render_faces)}
             | ({"name": name} if name else {})
             | ({"symmetry": symmetry} if symmetry else {})
         )
@@ -146,16 +147,91 @@ class Client:
         return r
 
     def estimate(
-        self, objects, *, scene_id: str | None = None, intrinsics: dict | None = None, config: dict | None = None, **frame
+        self,
+        objects,
+        *,
+        scene_id: str | None = None,
+        frame: dict | None = None,
+        intrinsics: dict | None = None,
+        config: dict | None = None,
+        **frame_kw,
     ) -> dict:
-        """Poses of ``objects`` (model ids; repeat one for replicates) in a registered scene or a
-        frame given here (as :meth:`frame`); ``config``: fields of perch_jax.EstimatorConfig."""
+        """Poses of ``objects`` (model ids; repeat one for replicates) in a registered scene, a
+        frame body (:meth:`frame`), or a frame given here by :meth:`frame`'s arguments;
+        ``config``: fields of perch_jax.EstimatorConfig."""
         body = {"objects": list(objects), "config": config or {}}
         if scene_id is not None:
             body["scene_id"] = scene_id
         else:
-            body["frame"] = self.frame(intrinsics, **frame)
+            body["frame"] = frame if frame is not None else self.frame(intrinsics, **frame_kw)
         return self._call("POST", "/v1/estimate", json=body)
+
+    # -- jobs
+    def submit_job(
+        self, *, bop: str | None = None, frames: list | None = None, scene_ids=None, obj_ids=None, config: dict | None = None
+    ) -> dict:
+        """A durable job: every image of a BOP folder under the server's data dir (``bop``), or
+        ``frames`` ({frame: :meth:`frame`, objects: model ids, scene_id, im_id, obj_ids})."""
+        body = {"config": config or {}}
+        if bop is not None:
+            body |= {"bop": bop, "scene_ids": scene_ids, "obj_ids": obj_ids}
+        if frames is not None:
+            body["frames"] = frames
+        return self._call("POST", "/v1/jobs", json=body)
+
+    def job(self, job_id: str) -> dict:
+        return self._call("GET", f"/v1/jobs/{job_id}")
+
+    def jobs(self, state: str | None = None) -> list[dict]:
+        return self._call("GET", "/v1/jobs", params={"state": state} if state else None)
+
+    def cancel_job(self, job_id: str) -> dict:
+        return self._call("DELETE", f"/v1/jobs/{job_id}")
+
+    def job_results(self, job_id: str) -> dict:
+        """{job, frames: [per frame: frame, ok, seconds, scene_id, im_id, status, cost, estimates]}."""
+        return self._call("GET", f"/v1/jobs/{job_id}/result")
+
+    def job_results_csv(self, job_id: str) -> str:
+        """The job's estimates as a BOP results CSV."""
+        r = self._http.get(f"/v1/jobs/{job_id}/result", headers={"Accept": "text/csv"})
+        if r.status_code >= 400:
+            raise ServiceError(r.status_code, None, r.text)
+        return r.text
+
+    def job_events(self, job_id: str):
+        """The job's server-sent events as (event, data dict), until it ends."""
+        import json
+
+        with self._http.stream("GET", f"/v1/jobs/{job_id}/events", timeout=None) as r:
+            if r.status_code >= 400:
+                r.read()
+                raise ServiceError(r.status_code, None, r.text)
+            event = None
+            for line in r.iter_lines():
+                if line.startswith("event:"):
+                    event = line[6:].strip()
+                elif line.startswith("data:"):
+                    yield event, json.loads(line[5:])
+
+    def wait_job(self, job_id: str, *, timeout: float | None = None, progress=None, poll: float = 1.0) -> dict:
+        """Poll until the job is done, cancelled or failed (``progress(info)`` at each change);
+        the last info. TimeoutError after ``timeout`` seconds. Survives the server's restarts."""
+        t0, last = time.monotonic(), None
+        while True:
+            try:
+                j = self.job(job_id)
+            except httpx.TransportError:  # the server restarting: try again
+                j = None
+            if j is not None:
+                if progress and (j["state"], j["frames_done"]) != last:
+                    progress(j)
+                    last = (j["state"], j["frames_done"])
+                if j["state"] in ("done", "cancelled", "failed"):
+                    return j
+            if timeout is not None and time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"job {job_id} not finished after {timeout} s")
+            time.sleep(poll)
 
     def close(self) -> None:
         self._http.close()
@@ -165,3 +241,11 @@ class Client:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def __getattr__(name):  # RemoteScorer needs perch_jax: imported on first use
+    if name == "RemoteScorer":
+        from perch_jax_client.remote import RemoteScorer
+
+        return RemoteScorer
+    raise AttributeError(f"module 'perch_jax_client' has no attribute {name!r}")

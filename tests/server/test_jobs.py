@@ -1,0 +1,140 @@
+"""Durable jobs on a real uvicorn server: a job of several BOP frames survives ``kill -9`` of the
+server mid-job (after a restart every frame has one result, none twice, and the finished frames
+are not redone), and cancelling stops a job within one frame."""
+
+from __future__ import annotations
+
+import signal
+import sqlite3
+import time
+
+import pytest
+
+from tests.server.conftest import start_server, stop_server
+
+httpx = pytest.importorskip("httpx")
+
+# cheap and reproducible: a coarse grid, no polish, an expansion budget
+CONFIG = {"time_limit": 300, "max_expansions": 5, "grid_step": 0.08, "yaw_step_deg": 45, "polish": False}
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    from perch_jax.data.synth import SynthConfig, generate
+
+    d = tmp_path_factory.mktemp("perch-data")
+    # small frames (320x240): the test is about the job store, not the estimates
+    cfg = SynthConfig(scenes=2, objects=(2, 2), clutter=(0, 0), models="demo", seed=5, wall_probability=0.0, width=320, height=240)
+    generate(d / "bench", cfg)
+    return d
+
+
+def _wait(c, jid, pred, timeout):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        j = c.get(f"/v1/jobs/{jid}").json()
+        if pred(j):
+            return j
+        time.sleep(0.3)
+    raise AssertionError(f"job {jid} not there after {timeout} s: {j}")
+
+
+def test_a_job_survives_kill_9_and_cancel_stops_within_a_frame(data_dir):
+    proc, url = start_server(data_dir)
+    try:
+        with httpx.Client(base_url=url, timeout=60) as c:
+            r = c.post("/v1/jobs", json={"bop": "bench", "config": CONFIG})
+            assert r.status_code == 201, r.text
+            jid = r.json()["id"]
+            assert r.json()["frames"] == 2
+            _wait(c, jid, lambda j: j["frames_done"] >= 1, 600)
+        proc.send_signal(signal.SIGKILL)  # mid-job: frame 2 of 2 is being estimated
+        proc.wait(10)
+        with sqlite3.connect(data_dir / "jobs.sqlite3") as db:
+            before = dict(db.execute("SELECT idx, finished FROM frames WHERE job_id = ?", (jid,)).fetchall())
+        assert len(before) == 1  # killed while the second frame was being estimated
+        proc, url = start_server(data_dir)
+        with httpx.Client(base_url=url, timeout=60) as c:
+            j = _wait(c, jid, lambda j: j["state"] == "done", 900)
+            assert j["frames_done"] == 2 and j["frames_failed"] == 0
+            res = c.get(f"/v1/jobs/{jid}/result").json()
+            assert sorted(f["frame"] for f in res["frames"]) == [0, 1]  # every frame once
+            with sqlite3.connect(data_dir / "jobs.sqlite3") as db:
+                after = dict(db.execute("SELECT idx, finished FROM frames WHERE job_id = ?", (jid,)).fetchall())
+            assert all(after[i] == t for i, t in before.items())  # the finished frames were not redone
+            csv = c.get(f"/v1/jobs/{jid}/result", headers={"Accept": "text/csv"})
+            assert csv.headers["content-type"].startswith("text/csv")
+            lines = csv.text.strip().splitlines()
+            assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(lines) == 1 + 2 * 2
+            events = c.get(f"/v1/jobs/{jid}/events").text
+            assert "event: progress" in events and events.rstrip().endswith('data: {"state": "done"}')
+            # cancel: a running job stops after the frame it is on; a queued one never starts
+            a = c.post("/v1/jobs", json={"bop": "bench", "config": CONFIG}).json()["id"]
+            b = c.post("/v1/jobs", json={"bop": "bench", "config": CONFIG}).json()["id"]
+            _wait(c, a, lambda j: j["state"] == "running", 60)
+            assert c.delete(f"/v1/jobs/{b}").json()["state"] == "cancelled"
+            assert c.delete(f"/v1/jobs/{a}").json()["state"] == "cancelled"
+            n_at_cancel = c.get(f"/v1/jobs/{a}").json()["frames_done"]
+            time.sleep(1)
+            _wait(c, a, lambda j: "perch_queue_depth 0.0" in c.get("/metrics").text, 600)
+            assert c.get(f"/v1/jobs/{a}").json()["frames_done"] <= n_at_cancel + 1
+            assert c.get(f"/v1/jobs/{b}").json()["frames_done"] == 0
+            assert c.get("/v1/jobs/j-nope").status_code == 404
+            bad = c.post("/v1/jobs", json={"bop": "../..", "config": CONFIG})
+            assert bad.status_code == 422 and bad.json()["field"] == "bop"
+    finally:
+        stop_server(proc)
+
+
+def test_submit_and_job_commands(data_dir, tmp_path, capsys):
+    """``perch-jax submit`` uploads a BOP folder's models and frames, waits with a progress bar and
+    writes the BOP results; ``perch-jax job status/results`` read the same job back."""
+    import csv
+    import json
+
+    from perch_jax.cli.main import main
+
+    proc, url = start_server(tmp_path / "server-data")
+    try:
+        opts = ["--max-expansions", "5", "--grid-step", "0.08", "--yaw-step", "45", "--time-limit", "300"]
+        out = tmp_path / "r.csv"
+        assert main(["submit", "--server", url, "--bop", str(data_dir / "bench"), "--scene-ids", "1", *opts, "--out", str(out)]) == 0
+        cap = capsys.readouterr()
+        jid = cap.out.strip().splitlines()[0]
+        assert jid.startswith("j-") and "1/1 frames" in cap.err
+        rows = list(csv.reader(open(out)))
+        assert rows[0] == ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"] and len(rows) == 3
+        assert {r[0] for r in rows[1:]} == {"1"}
+        assert main(["job", "status", jid, "--server", url]) == 0
+        assert json.loads(capsys.readouterr().out)["state"] == "done"
+        assert main(["job", "results", jid, "--server", url, "--out", str(tmp_path / "again.csv")]) == 0
+        assert (tmp_path / "again.csv").read_text() == out.read_text()
+        assert main(["job", "status", "j-nope", "--server", url]) == 2
+    finally:
+        stop_server(proc)
+
+
+def test_a_full_queue_answers_429_with_retry_after(data_dir, tmp_path):
+    """With no room to wait (PERCH_JAX_MAX_WAITING=0) an estimate that arrives while a job's frame
+    holds the device gets 429 and a Retry-After header, not a hang."""
+    import base64
+
+    from perch_jax.data.bop import BopDataset
+
+    ds = BopDataset(data_dir / "bench")
+    proc, url = start_server(data_dir, PERCH_JAX_MAX_WAITING=0)
+    try:
+        with httpx.Client(base_url=url, timeout=60) as c:
+            g = ds.ground_truth(1, 0)[0]
+            mi = ds.model_info(g.obj_id)
+            mid = c.post("/v1/models", files={"file": (mi.path.name, mi.path.read_bytes())}, data={"units": mi.units}).json()["id"]
+            jid = c.post("/v1/jobs", json={"bop": "bench", "config": CONFIG}).json()["id"]
+            _wait(c, jid, lambda j: c.get("/v1/health").json()["queue_depth"] >= 1, 120)
+            cam, scale = ds.camera(1, 0)
+            k = {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "width": cam.width, "height": cam.height}
+            frame = {"intrinsics": k, "depth_png": base64.b64encode(ds.depth_path(1, 0).read_bytes()).decode(), "depth_scale": scale}
+            r = c.post("/v1/estimate", json={"frame": frame, "objects": [mid], "config": CONFIG})
+            assert r.status_code == 429 and int(r.headers["retry-after"]) >= 1, r.text
+            c.delete(f"/v1/jobs/{jid}")
+    finally:
+        stop_server(proc)
