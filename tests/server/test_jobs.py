@@ -65,7 +65,8 @@ def test_a_job_survives_kill_9_and_cancel_stops_within_a_frame(data_dir):
             csv = c.get(f"/v1/jobs/{jid}/result", headers={"Accept": "text/csv"})
             assert csv.headers["content-type"].startswith("text/csv")
             lines = csv.text.strip().splitlines()
-            assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(lines) == 1 + 2 * 2
+            n_est = sum(len(f["estimates"]) for f in res["frames"])  # objects not found have no row
+            assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(lines) == 1 + n_est and n_est >= 2
             events = c.get(f"/v1/jobs/{jid}/events").text
             assert "event: progress" in events and events.rstrip().endswith('data: {"state": "done"}')
             # cancel: a running job stops after the frame it is on; a queued one never starts
