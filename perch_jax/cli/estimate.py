@@ -121,6 +121,6 @@ def run(args) -> int:
         say(f"{name}: x {x:+.3f} y {y:+.3f} m, yaw {np.degrees(yaw):+6.1f} deg, rest {rest}, cost {float('inf') if c is None else c:.3f}")
     if not_found:
         say(f"not found: {', '.join(not_found)}")
-    bound = float("inf") if bound is None else bound
+    cost, bound = (float("inf") if v is None else v for v in (cost, bound))  # the service's JSON: null for inf
     print(f"{args.out}: {len(ests)} estimates, status {status}, cost {cost:.4f}, bound {bound:.3g}, {dt:.1f} s")
     return 0
