@@ -48,12 +48,16 @@ def png_depth(file, depth_scale: float, field: str = "depth", name: str = "the i
     from PIL import Image
 
     check_depth_scale(depth_scale)
+    bad = (OSError, ValueError, Image.DecompressionBombError)  # PIL: UnidentifiedImageError is an OSError
     try:
-        img = Image.open(file)
-        if max_pixels is not None and img.width * img.height > max_pixels:
-            raise InputError(field, f"{img.width}x{img.height} exceeds the limit of {max_pixels} pixels")
+        img = Image.open(file)  # reads the header only
+    except bad as e:
+        raise InputError(field, f"cannot read {name}: {e}") from None
+    if max_pixels is not None and img.width * img.height > max_pixels:
+        raise InputError(field, f"{img.width}x{img.height} exceeds the limit of {max_pixels} pixels")
+    try:
         img.load()
-    except (OSError, ValueError) as e:  # PIL: UnidentifiedImageError is an OSError
+    except bad as e:
         raise InputError(field, f"cannot read {name}: {e}") from None
     a = np.asarray(img)
     if a.ndim != 2 or a.dtype not in (np.uint16, np.int32, np.uint32, np.int16) and img.mode not in ("I;16", "I"):
