@@ -8,10 +8,9 @@ import binascii
 import io
 
 import numpy as np
+from perch_jax_client.wire import DTYPES, array_payload
 
 from perch_jax.errors import InputError
-
-DTYPES = {"float32": "<f4", "float64": "<f8", "int32": "<i4", "uint16": "<u2", "uint8": "u1", "bool": "?"}
 
 
 def decode(payload, field: str, max_elements: int) -> np.ndarray:
@@ -45,9 +44,7 @@ def decode(payload, field: str, max_elements: int) -> np.ndarray:
 
 def encode(a: np.ndarray) -> dict:
     """The wire form of an array (base64 raw bytes, dtype, shape)."""
-    a = np.ascontiguousarray(a)
-    name = {np.dtype(v).str: k for k, v in DTYPES.items()}.get(a.dtype.newbyteorder("<").str, "float32")
-    return {"format": "raw", "dtype": name, "shape": list(a.shape), "data": base64.b64encode(a.astype(DTYPES[name]).tobytes()).decode()}
+    return {"format": "raw", **array_payload(a)}
 
 
 def png_depth(data: str, depth_scale: float, field: str, max_pixels: int) -> np.ndarray:

@@ -2,7 +2,7 @@
 Scorer interface of a scorer here, one POST per call, in the wire form of perch_jax_client.wire.
 
 Each client opens a session (its own Scorer: models, scenes and candidate sets of one search
-loop); calls name a session and one method of METHODS. Models come from the model store:
+loop); calls name a session and one method of perch_jax_client.wire.SCORER_METHODS. Models come from the model store:
 ``add_model`` takes a stored model's id and the id the client knows it by.
 """
 
@@ -13,13 +13,6 @@ import threading
 import uuid
 
 from perch_jax.errors import InputError, NotFoundError
-
-# the Scorer methods a search uses, callable remotely (nothing else is)
-METHODS = (
-    "add_scene", "scene", "drop_scene", "scoring_depth", "add_candidates", "subset_candidates", "drop_candidates",
-    "candidate_boxes", "candidate_render", "score_candidates", "score", "refine_poses", "refine_local_poses", "evaluate",
-    "compose", "footprint",
-)  # fmt: skip
 
 
 class Sessions:
@@ -68,7 +61,7 @@ class Sessions:
             if len(args) != 2 or kwargs:
                 raise InputError("args", "add_model takes (stored model id, the client's model id)")
             return scorer.add_model(self.models.get(args[0]), str(args[1]))
-        if method not in METHODS:
+        if method not in wire.SCORER_METHODS:
             raise NotFoundError("method", method)
         try:
             out = getattr(scorer, method)(*args, **kwargs)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
-import sys
 
 import numpy as np
 
@@ -67,7 +66,3 @@ def estimate_remote(url, ds, scene_id, im_id, obj_ids, cfg, mask=None, **table):
         for o in res["objects"]
     ]  # fmt: skip
     return res, ests, dt
-
-
-def say(msg: str) -> None:
-    print(msg, file=sys.stderr, flush=True)

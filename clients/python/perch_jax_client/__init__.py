@@ -48,7 +48,9 @@ def from_array(payload: dict):
     raw = base64.b64decode(payload["data"])
     if payload.get("format") == "npy":
         return np.load(io.BytesIO(raw), allow_pickle=False)
-    dt = {"float32": "<f4", "float64": "<f8", "int32": "<i4", "uint16": "<u2", "uint8": "u1", "bool": "?"}[payload["dtype"]]
+    from perch_jax_client.wire import DTYPES
+
+    dt = DTYPES[payload["dtype"]]
     return np.frombuffer(raw, dt).reshape(payload["shape"])
 
 

@@ -15,12 +15,6 @@ import pathlib
 
 from perch_jax_client import wire
 
-_FORWARDED = (
-    "add_scene", "scene", "drop_scene", "scoring_depth", "add_candidates", "subset_candidates", "drop_candidates",
-    "candidate_boxes", "candidate_render", "score_candidates", "score", "refine_poses", "refine_local_poses", "evaluate",
-    "compose", "footprint",
-)  # fmt: skip
-
 
 class RemoteScorer:
     """A scorer session on a perch-jax server (see the module docstring)."""
@@ -80,5 +74,5 @@ def _forward(name):
     return call
 
 
-for _name in _FORWARDED:
+for _name in wire.SCORER_METHODS:
     setattr(RemoteScorer, _name, _forward(_name))

@@ -12,12 +12,20 @@ from __future__ import annotations
 
 import base64
 import dataclasses
+import functools
 import math
 
 import numpy as np
 
 DTYPES = {"float32": "<f4", "float64": "<f8", "int32": "<i4", "int64": "<i8", "uint16": "<u2", "uint8": "u1", "bool": "?"}
 _NAMES = {np.dtype(v).str: k for k, v in DTYPES.items()}
+# the Scorer methods a search uses, callable remotely (nothing else is): the server's whitelist
+# and the RemoteScorer's forwarded methods
+SCORER_METHODS = (
+    "add_scene", "scene", "drop_scene", "scoring_depth", "add_candidates", "subset_candidates", "drop_candidates",
+    "candidate_boxes", "candidate_render", "score_candidates", "score", "refine_poses", "refine_local_poses", "evaluate",
+    "compose", "footprint",
+)  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -32,20 +40,33 @@ class SceneView:
     exact: bool
 
 
-def _arr(a: np.ndarray) -> dict:
+def array_payload(a: np.ndarray) -> dict:
+    """{dtype, shape, data: base64 of the little-endian bytes} of an array of a DTYPES type."""
     a = np.ascontiguousarray(a)
     name = _NAMES.get(a.dtype.newbyteorder("<").str if a.dtype.byteorder == ">" else a.dtype.str)
     if name is None:
         raise TypeError(f"no wire form for arrays of {a.dtype}")
-    return {"$a": {"dtype": name, "shape": list(a.shape), "data": base64.b64encode(a.astype(DTYPES[name]).tobytes()).decode()}}
+    return {"dtype": name, "shape": list(a.shape), "data": base64.b64encode(a.astype(DTYPES[name]).tobytes()).decode()}
 
 
-def encode(x):
-    """A JSON-able value of ``x`` (see the module docstring)."""
+def _arr(a: np.ndarray) -> dict:
+    return {"$a": array_payload(a)}
+
+
+@functools.cache
+def _types():
+    """perch_jax's types the wire carries (imported on first use: the SDK works without perch_jax
+    until a RemoteScorer call needs them)."""
     from perch_jax.geometry.camera import Camera
     from perch_jax.scene.observation import Observation
     from perch_jax.scoring.requests import Placement, ScoreRequest, ScoreResult
 
+    return Camera, Observation, Placement, ScoreRequest, ScoreResult
+
+
+def encode(x):
+    """A JSON-able value of ``x`` (see the module docstring)."""
+    Camera, Observation, Placement, ScoreRequest, ScoreResult = _types()
     if isinstance(x, np.ndarray):
         return _arr(x)
     if isinstance(x, (np.bool_, bool)):
