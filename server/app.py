@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hmac
 import json
 import pathlib
 import threading
@@ -59,16 +60,29 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     lock = threading.Lock()
     slots = threading.BoundedSemaphore(max(1, settings.max_running))
     scorer_box: dict = {}
+    dev_lock = threading.RLock()
 
-    def scorer():
+    def device():
+        """The one Device of this process: every search's scoring shares its device calls."""
+        from perch_jax.scoring.device import Device
+
+        with dev_lock:
+            if "d" not in scorer_box:
+                scorer_box["d"] = Device(max_wait=settings.batch_wait, on_request=metrics.scoring_call, on_call=metrics.device_batch)
+            return scorer_box["d"]
+
+    def new_scorer():
         from perch_jax.scoring.scorer import Scorer
 
-        with lock:
+        return Scorer(device=device())
+
+    def scorer():  # /v1/score's, over the registered frames
+        with dev_lock:
             if "s" not in scorer_box:
-                scorer_box["s"] = Scorer()
+                scorer_box["s"] = new_scorer()
             return scorer_box["s"]
 
-    sessions = Sessions(settings.max_scorer_sessions, models)
+    sessions = Sessions(settings.max_scorer_sessions, models, new_scorer)
     app.state.settings, app.state.models, app.state.scenes, app.state.metrics = settings, models, scenes, metrics
 
     @app.exception_handler(InputError)
@@ -85,7 +99,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, e: StarletteHTTPException):  # unknown routes, wrong methods
-        return JSONResponse({"field": None, "message": str(e.detail)}, status_code=e.status_code, headers=getattr(e, "headers", None))
+        field = "body" if e.status_code == 413 else None
+        return JSONResponse({"field": field, "message": str(e.detail)}, status_code=e.status_code, headers=getattr(e, "headers", None))
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, e: RequestValidationError):
@@ -96,6 +111,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             {"field": field or None, "message": first.get("msg", "invalid request"), "errors": _plain(errs)}, status_code=422
         )
 
+    app.add_middleware(BodyLimit, limit=settings.max_request_bytes)
+
     @app.middleware("http")
     async def _guard(request: Request, call_next):
         t0 = time.perf_counter()
@@ -103,7 +120,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         n = request.headers.get("content-length")
         if n is not None and (not n.isdigit() or int(n) > settings.max_request_bytes):
             resp = JSONResponse({"field": "body", "message": f"request body over {settings.max_request_bytes} bytes"}, status_code=413)
-        elif settings.api_key and route.startswith("/v1/") and request.headers.get("x-api-key") != settings.api_key:
+        elif (
+            settings.api_key
+            and route.startswith("/v1/")
+            and not hmac.compare_digest(request.headers.get("x-api-key", "").encode(), settings.api_key.encode())
+        ):
             resp = JSONResponse({"field": "X-API-Key", "message": "missing or wrong API key"}, status_code=401)
         else:
             resp = await call_next(request)
@@ -194,7 +215,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         parent = [Placement.of(p.model_id, p.pose) for p in req.parent]
         ids = req.model_ids * len(poses) if len(req.model_ids) == 1 else req.model_ids
         res = sc.score(ScoreRequest(handle, ids, poses.astype(np.float64), parent, clutter=req.clutter, residual=req.residual))
-        metrics.batch.observe(len(poses))
         cost = edge_cost(
             res.counts, alpha=req.alpha if req.clutter else None, normalize=req.normalize, residual=res.residual, n_observed=res.n_observed
         )
@@ -275,7 +295,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
         objs = [models.get(m) for m in objects]
         with turn(queue):
-            res = run(f["observation"], objs, cfg, camera_from_table=f["camera_from_table"], up=f["up"])
+            res = run(f["observation"], objs, cfg, camera_from_table=f["camera_from_table"], up=f["up"], scorer=new_scorer())
         return _finite(res.to_dict())
 
     @app.post("/v1/estimate", response_model=S.EstimateResponse)
@@ -310,7 +330,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             s, i = frame["scene_id"], frame["im_id"]
             ids = frame["obj_ids"] or [g.obj_id for g in ds.ground_truth(s, i)]
             with turn(queue=False):
-                res, ests, dt = estimate_image(ds, s, i, ids, cfg)
+                res, ests, dt = estimate_image(ds, s, i, ids, cfg, scorer=new_scorer())
             rows = [{"obj_id": e.obj_id, "score": e.score, "pose": e.pose.tolist(), "time": e.time} for e in ests]
             return _finite({"scene_id": s, "im_id": i, "status": res.status, "cost": res.cost, "estimates": rows})
         u = S.UploadedFrame(**frame)
@@ -424,3 +444,28 @@ def _finite(x):
 
 def _plain(errs):
     return [{k: (v if isinstance(v, (str, int, float, list, type(None))) else str(v)) for k, v in e.items() if k != "ctx"} for e in errs]
+
+
+class BodyLimit:
+    """ASGI middleware: a request body (chunked, or with a Content-Length that lies) stops being
+    read past ``limit`` bytes, and the answer is 413 naming ``body``. (A body whose declared
+    Content-Length is over the limit is refused before any of it is read, in ``_guard``.)"""
+
+    def __init__(self, app, limit: int):
+        self.app, self.limit = app, int(limit)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        seen = 0
+
+        async def limited():
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.limit:
+                    raise StarletteHTTPException(413, f"request body over {self.limit} bytes")
+            return msg
+
+        await self.app(scope, limited, send)

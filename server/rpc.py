@@ -2,7 +2,7 @@
 Scorer interface of a scorer here, one POST per call, in the wire form of perch_jax_client.wire.
 
 Each client opens a session (its own Scorer: models, scenes and candidate sets of one search
-loop); calls name a session and one method of perch_jax_client.wire.SCORER_METHODS. Models come from the model store:
+loop; its scoring shares the device calls of the service's other searches); calls name a session and one method of perch_jax_client.wire.SCORER_METHODS. Models come from the model store:
 ``add_model`` takes a stored model's id and the id the client knows it by.
 """
 
@@ -18,17 +18,15 @@ from perch_jax.errors import InputError, NotFoundError
 class Sessions:
     """At most ``capacity`` open sessions, the least recently used closed first."""
 
-    def __init__(self, capacity: int, models):
-        self.capacity, self.models = capacity, models
+    def __init__(self, capacity: int, models, new_scorer):
+        self.capacity, self.models, self.new_scorer = capacity, models, new_scorer
         self._s: collections.OrderedDict = collections.OrderedDict()
         self._lock = threading.Lock()
 
     def open(self) -> str:
-        from perch_jax.scoring.scorer import Scorer
-
         sid = "r-" + uuid.uuid4().hex[:16]
         with self._lock:
-            self._s[sid] = Scorer()
+            self._s[sid] = self.new_scorer()
             while len(self._s) > self.capacity:
                 self._s.popitem(last=False)
         return sid

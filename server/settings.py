@@ -28,5 +28,6 @@ class Settings(BaseSettings):
     max_score_batch: int = 65536  # candidates in one /v1/score request
     max_time_limit: float = 600.0  # seconds of one synchronous estimate
     max_scorer_sessions: int = 8  # remote scorers open at once (least recently used closed first)
-    max_running: int = 1  # estimates at once (synchronous and job frames share them: one device)
+    max_running: int = 4  # estimates at once (synchronous and job frames; their scoring shares device calls)
+    batch_wait: float = 0.002  # seconds a scoring call waits for other searches' calls to share a device call
     max_waiting: int = 16  # synchronous estimates waiting for a turn; beyond it: 429 with Retry-After

@@ -25,7 +25,13 @@ def add_parser(sub) -> None:
     x.add_argument("--camera-from-table", help="JSON file: the 4x4 camera-from-table transform (m, +z up); skips table finding")
     add_search_options(x)
     x.add_argument("--out", required=True, help="results CSV (BOP format)")
-    x.add_argument("--server", help="URL of a perch-jax service: estimate there (models and the frame are uploaded)")
+    where = x.add_mutually_exclusive_group()
+    where.add_argument("--server", help="URL of a perch-jax service: estimate there (models and the frame are uploaded)")
+    where.add_argument(
+        "--remote-scorer",
+        metavar="URL",
+        help="URL of a perch-jax service: search here, score there (a scorer session; the models are uploaded)",
+    )
     x.set_defaults(fn=run)
 
 
@@ -113,7 +119,16 @@ def run(args) -> int:
         objs = [(f"obj_{e.obj_id:06d}", o["x"], o["y"], o["yaw"], o["rest"], o["cost"]) for e, o in zip(ests, r["objects"])]
         status, cost, bound, not_found = r["status"], r["cost"], r["bound"], r["stats"].get("not_found")
     else:
-        res, ests, dt = estimate_image(ds, args.scene_id, args.im_id, obj_ids, cfg, mask=mask, progress=say, **table)
+        scorer = None
+        if args.remote_scorer:
+            from perch_jax.cli.remote import remote_scorer
+
+            scorer = remote_scorer(args.remote_scorer)
+        try:
+            res, ests, dt = estimate_image(ds, args.scene_id, args.im_id, obj_ids, cfg, mask=mask, progress=say, scorer=scorer, **table)
+        finally:
+            if scorer is not None:
+                scorer.close()
         objs = [(o.model, o.x, o.y, o.yaw, o.rest, o.cost) for o in res.objects]
         status, cost, bound, not_found = res.status, res.cost, res.bound, res.stats.get("not_found")
     write_results(args.out, ests)

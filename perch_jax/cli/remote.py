@@ -19,6 +19,15 @@ def client(url: str):
     return Client(url)
 
 
+def remote_scorer(url: str):
+    """A scorer session on the service at ``url`` (perch_jax_client.RemoteScorer)."""
+    try:
+        from perch_jax_client.remote import RemoteScorer
+    except ImportError:
+        raise InputError("remote_scorer", "the SDK is not installed: pip install -e clients/python") from None
+    return RemoteScorer(url)
+
+
 def options(cfg) -> dict:
     """An EstimatorConfig as the service's ``config`` (every field; detections as dicts)."""
     d = dataclasses.asdict(cfg)

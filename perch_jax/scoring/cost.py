@@ -94,38 +94,43 @@ def _window_offsets(rv: int, ru: int):
 
 
 @functools.partial(jax.jit, static_argnames=("roi", "radius", "pad"))
-def edge_counts(depth, origins, poses, models, scene, parent, bank, params, *, roi, radius, pad):
-    """Cost counts for B single-object additions to one parent scene.
+def edge_counts(depth, origins, poses, models, contexts, scene, parent, bank, params, *, roi, radius, pad):
+    """Cost counts for B single-object additions, each to its own context: an observed scene and a
+    parent partial scene of it, one of K stacked contexts (K = 1 for one search's call; more
+    when the calls of concurrent searches share one device call, see scoring.device).
 
     Args:
       depth: (B, h, w) float32 rendered depth of each new object in its ROI (inf = not covered).
       origins: (B, 2) int32 image (row, column) of each ROI.
       poses: (B, 4, 4) float32 camera-from-model; models: (B,) int32 model index into ``bank``.
-      scene: dict of padded observed arrays, each padded by ``pad`` pixels on every side:
-        ``points`` (3, H+2p, W+2p) float32 camera-frame observed points (0 where missing),
-        ``valid`` (H+2p, W+2p) bool.
-      parent: dict ``depth`` (H+2p, W+2p) float32 parent scene depth (inf where empty) and
-        ``residual`` (H+2p, W+2p) bool parent residual set U (all False when unused).
+      contexts: (B,) int32 index in [0, K) of each candidate's context.
+      scene: dict of K stacked padded observed arrays, each padded by ``pad`` pixels on every side:
+        ``points`` (K, 3, H+2p, W+2p) float32 camera-frame observed points (0 where missing),
+        ``valid`` (K, H+2p, W+2p) bool.
+      parent: dict ``depth`` (K, H+2p, W+2p) float32 parent scene depth (inf where empty) and
+        ``residual`` (K, H+2p, W+2p) bool parent residual set U (all False when unused).
       bank: model bank for :func:`sdf_lookup`.
-      params: (6,) float32 (delta, tau, clutter on (0/1), fx, fy, cx) and ``cy`` appended: (7,).
+      params: (K, 7) float32 rows (delta, tau, clutter on (0/1), fx, fy, cx, cy).
       roi: static (h, w); radius: static (rv, ru) window radii (<= pad); pad: static padding.
     Returns:
-      (B, len(COUNTS)) int32 counts, in the order of COUNTS.
+      (B, len(COUNTS)) int32 counts, in the order of COUNTS. A candidate's counts depend on its
+      own row and context only, not on what else is in the batch.
     """
     h, w = roi
     rv, ru = radius
-    delta, tau, clutter_on = params[0], params[1], params[2] > 0.5
-    fx, fy, cx, cy = params[3], params[4], params[5], params[6]
-    d2max = delta * delta
     offsets = _window_offsets(rv, ru)
 
-    def one(D, org, pose, model):
+    def one(D, org, pose, model, k):
+        prm = params[k]
+        delta, tau, clutter_on = prm[0], prm[1], prm[2] > 0.5
+        fx, fy, cx, cy = prm[3], prm[4], prm[5], prm[6]
+        d2max = delta * delta
         r0, c0 = org[0], org[1]
         # Observed neighbourhood: ROI plus the window radius.
-        Q = lax.dynamic_slice(scene["points"], (0, r0 + pad - rv, c0 + pad - ru), (3, h + 2 * rv, w + 2 * ru))
-        V = lax.dynamic_slice(scene["valid"], (r0 + pad - rv, c0 + pad - ru), (h + 2 * rv, w + 2 * ru))
-        Dp = lax.dynamic_slice(parent["depth"], (r0 + pad, c0 + pad), (h, w))
-        U = lax.dynamic_slice(parent["residual"], (r0 + pad, c0 + pad), (h, w))
+        Q = lax.dynamic_slice(scene["points"], (k, 0, r0 + pad - rv, c0 + pad - ru), (1, 3, h + 2 * rv, w + 2 * ru))[0]
+        V = lax.dynamic_slice(scene["valid"], (k, r0 + pad - rv, c0 + pad - ru), (1, h + 2 * rv, w + 2 * ru))[0]
+        Dp = lax.dynamic_slice(parent["depth"], (k, r0 + pad, c0 + pad), (1, h, w))[0]
+        U = lax.dynamic_slice(parent["residual"], (k, r0 + pad, c0 + pad), (1, h, w))[0]
         # Ray directions (x/z, y/z) of the neighbourhood's pixels.
         ii = (r0 - rv + jnp.arange(h + 2 * rv)).astype(jnp.float32)[:, None]
         jj = (c0 - ru + jnp.arange(w + 2 * ru)).astype(jnp.float32)[None, :]
@@ -165,7 +170,7 @@ def edge_counts(depth, origins, poses, models, scene, parent, bank, params, *, r
         masks = (drawn, occluding, visible, clutter, vis_c, vis_c & ~exp_r, in_v, in_v & ~exp_o, U & Vc & (in_v | exp_o))
         return jnp.stack(_count_all(masks))
 
-    return jax.vmap(one)(depth, origins, poses, models)
+    return jax.vmap(one)(depth, origins, poses, models, contexts)
 
 
 @functools.partial(jax.jit, static_argnames=("radius", "pad"))

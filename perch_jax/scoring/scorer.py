@@ -35,6 +35,7 @@ from perch_jax.geometry.camera import Camera
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.scene.observation import Observation, downsample, scoring_factor
 from perch_jax.scoring import cost as C
+from perch_jax.scoring.device import Chunk, Context, Device
 from perch_jax.scoring.jaxconfig import configure
 from perch_jax.scoring.refine import observed_normals, observed_table
 from perch_jax.scoring.requests import Placement, ScoreRequest, ScoreResult, edge_cost, pose_key
@@ -97,15 +98,19 @@ class _Scene:
 
 
 class Scorer:
-    """Scores hypotheses against observed scenes (see the module docstring)."""
+    """Scores hypotheses against observed scenes (see the module docstring).
 
-    def __init__(self, config: ScorerConfig | None = None):
+    ``device``: a scoring.device.Device shared with other Scorers (their concurrent cost-kernel
+    calls are coalesced; models are uploaded once); by default one of its own.
+    """
+
+    def __init__(self, config: ScorerConfig | None = None, device: Device | None = None):
         configure()
         self.config = config or ScorerConfig()
+        self.device = device if device is not None else Device(max_wait=0.0)
         self._models: dict[str, ObjectModel] = {}
         self._dev: dict[str, dict] = {}
         self._scenes: dict[str, _Scene] = {}
-        self._bank = None
         self._memo: collections.OrderedDict = collections.OrderedDict()
         self._cands: dict[str, dict] = {}
         self._samples: dict = {}  # (model id, n) -> device surface samples and normals for ICP
@@ -125,9 +130,7 @@ class Scorer:
                 raise InputError("model_id", f"a different model is already registered as {mid!r}")
             if old is None:
                 self._models[mid] = model
-                ml = model.render.meshlets
-                self._dev[mid] = {"tris": jnp.asarray(ml.tris), "closed": ml.closed, "index": len(self._dev)}
-                self._bank = None
+                self._dev[mid] = self.device.model(model)
         return mid
 
     def model(self, model_id: str) -> ObjectModel:
@@ -141,23 +144,7 @@ class Scorer:
         return list(self._models)
 
     def _sdf_bank(self):
-        if self._bank is None:
-            grids, rows, off = [], [], 0
-            for mid in self._dev:
-                vol = self._models[mid].volume
-                g = vol.sdf.astype(np.float32).reshape(-1)
-                rows.append([off, *vol.sdf.shape, *vol.origin, vol.spacing])
-                grids.append(g)
-                off += g.size
-            total = max(1 << 20, 1 << (off - 1).bit_length())
-            sdf = np.ones(total, np.float32)
-            sdf[:off] = np.concatenate(grids) if grids else []
-            cap = max(16, 1 << (len(rows) - 1).bit_length()) if rows else 16
-            table = np.zeros((cap, 8), np.float32)
-            table[: len(rows)] = rows
-            table[len(rows) :, 1:4] = 1
-            self._bank = {"sdf": jnp.asarray(sdf), "table": jnp.asarray(table)}
-        return self._bank
+        return self.device.bank()
 
     # -- scenes -------------------------------------------------------------------------------
 
@@ -231,8 +218,16 @@ class Scorer:
     # -- rendering ----------------------------------------------------------------------------
 
     def _params(self, sc: _Scene, clutter: bool) -> jnp.ndarray:
+        return jnp.asarray(self._params_np(sc, clutter))
+
+    def _params_np(self, sc: _Scene, clutter: bool) -> np.ndarray:
         c = sc.camera
-        return jnp.asarray(np.array([sc.delta, self.config.occlusion_tol, 1.0 if clutter else 0.0, c.fx, c.fy, c.cx, c.cy], np.float32))
+        return np.array([sc.delta, self.config.occlusion_tol, 1.0 if clutter else 0.0, c.fx, c.fy, c.cx, c.cy], np.float32)
+
+    def _context(self, sc: _Scene, st: dict, clutter: bool) -> Context:
+        """The kernel context of candidates added to parent state ``st`` of scene ``sc``."""
+        a = sc.arrays
+        return Context(a["points"], a["valid"], st["depth"], st["residual"], self._params_np(sc, clutter), sc.radius, PAD)
 
     def _render_group(self, sc: _Scene, mid: str, poses: np.ndarray, roi_only: bool = False):
         """Render poses of one model (<= MAX_BATCH) into ROIs: (depth device (nb,h,w), origins, n).
@@ -369,11 +364,9 @@ class Scorer:
             sc, poses, ids, parent = self._normalise_request(req)
             B = len(poses)
             st = self._parent_state(sc, parent, req.residual)
-            params = self._params(sc, req.clutter)
-            bank = self._sdf_bank()
-            out = np.zeros((B, len(C.COUNTS)), np.int64)
+            ctx = self._context(sc, st, req.clutter)
             ids_arr = np.asarray(ids)
-            calls = 0
+            parts, chunks = [], []
             for mid in dict.fromkeys(ids):
                 idx = np.flatnonzero(ids_arr == mid)
                 for s0 in range(0, len(idx), R.MAX_BATCH):
@@ -381,14 +374,18 @@ class Scorer:
                     depth, origins, Pd, n = self._render_group(sc, mid, poses[part].astype(np.float32))
                     nb = depth.shape[0]
                     org = np.concatenate([origins, np.repeat(origins[:1], nb - len(origins), 0)]) if nb > len(origins) else origins
-                    out[part] = np.asarray(self._counts(sc, mid, depth, jnp.asarray(org), Pd, st, bank, params))[:n]
-                    calls += 1
-            counts = {k: out[:, i] for i, k in enumerate(C.COUNTS)}
-            residual = (st["n_residual"] - counts["res_explained"]) if req.residual else None
-            dt = time.perf_counter() - t0
+                    parts.append(part)
+                    chunks.append(Chunk(depth, np.asarray(org, np.int32), Pd, self._dev[mid]["index"], n, ctx))
+        out = np.zeros((B, len(C.COUNTS)), np.int64)
+        for part, res in zip(parts, self.device.counts(chunks)):  # outside the lock: other calls may share the device call
+            out[part] = res
+        counts = {k: out[:, i] for i, k in enumerate(C.COUNTS)}
+        residual = (st["n_residual"] - counts["res_explained"]) if req.residual else None
+        dt = time.perf_counter() - t0
+        with self._lock:
             self.stats["hypotheses"] += B
             self.stats["requests"] += 1
-            return ScoreResult(counts, residual, sc.n_observed, sc.exact, {"seconds": dt, "device_calls": calls, "hypotheses": B})
+        return ScoreResult(counts, residual, sc.n_observed, sc.exact, {"seconds": dt, "device_calls": len(chunks), "hypotheses": B})
 
     # -- candidate sets: render once, score against many parents -----------------------------
 
@@ -422,15 +419,6 @@ class Scorer:
                 "boxes_np": boxes,
             }  # fmt: skip
             return cid
-
-    def _counts(self, sc: _Scene, mid: str, depth, origins, poses, parent: dict, bank, params):
-        """Device counts (B, len(COUNTS)) of B renders of model mid, (B, h, w) depth in ROIs at
-        (B, 2) origins with (B, 4, 4) poses, each added to a parent state (see _parent_state)."""
-        models = jnp.full((depth.shape[0],), self._dev[mid]["index"], jnp.int32)
-        return C.edge_counts(
-            depth, origins, poses, models, sc.arrays, {"depth": parent["depth"], "residual": parent["residual"]}, bank, params,
-            roi=tuple(depth.shape[1:]), radius=sc.radius, pad=PAD,
-        )  # fmt: skip
 
     def _render_all(self, sc, model_id, P):
         """Render all poses with the (now fixed) sticky ROI: (Np, h, w) device depth (Np >= N, rows
@@ -494,32 +482,31 @@ class Scorer:
             sc = self.scene(c["scene"])
             parent = [p if isinstance(p, Placement) else Placement.of(*p) for p in parent]
             st = self._parent_state(sc, parent, residual)
-            params = self._params(sc, clutter)
-            bank = self._sdf_bank()
+            ctx = self._context(sc, st, clutter)
             N = c["n"]
             idx = np.arange(N) if indices is None else np.asarray(indices, np.int64)
             if idx.size and (idx.min() < 0 or idx.max() >= N):
                 raise InputError("indices", f"candidate indices must be in [0, {N})")
-            out = np.zeros((len(idx), len(C.COUNTS)), np.int64)
-            chunks = []  # dispatched all before any is read back
+            chunks = []
             for s0 in range(0, len(idx), R.MAX_BATCH):
                 part = idx[s0 : s0 + R.MAX_BATCH]
                 nb = R.batch_bucket(len(part))
                 pad = np.concatenate([part, np.repeat(part[:1], nb - len(part))]) if nb > len(part) else part
-                rows = _take(c["depth"], c["origins"], c["poses"], jnp.asarray(pad.astype(np.int32)))
-                chunks.append((s0, len(part), self._counts(sc, c["model"], *rows, st, bank, params)))
-            for s0, n, counts in chunks:
-                out[s0 : s0 + n] = np.asarray(counts)[:n]
-            counts = {k: out[:, i] for i, k in enumerate(C.COUNTS)}
-            res = (st["n_residual"] - counts["res_explained"]) if residual else None
+                depth, _, poses = _take(c["depth"], c["origins"], c["poses"], jnp.asarray(pad.astype(np.int32)))
+                chunks.append(Chunk(depth, c["origins_np"][pad].astype(np.int32), poses, self._dev[c["model"]]["index"], len(part), ctx))
+        out = np.zeros((len(idx), len(C.COUNTS)), np.int64)
+        s0 = 0
+        for res in self.device.counts(chunks):  # outside the lock: other calls may share the device call
+            out[s0 : s0 + len(res)] = res
+            s0 += len(res)
+        counts = {k: out[:, i] for i, k in enumerate(C.COUNTS)}
+        res = (st["n_residual"] - counts["res_explained"]) if residual else None
+        with self._lock:
             self.stats["hypotheses"] += len(idx)
-            return ScoreResult(
-                counts,
-                res,
-                sc.n_observed,
-                sc.exact,
-                {"seconds": time.perf_counter() - t0, "device_calls": len(chunks), "hypotheses": len(idx)},
-            )
+        return ScoreResult(
+            counts, res, sc.n_observed, sc.exact,
+            {"seconds": time.perf_counter() - t0, "device_calls": len(chunks), "hypotheses": len(idx)},
+        )  # fmt: skip
 
     def refine_poses(
         self,

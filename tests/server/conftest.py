@@ -41,6 +41,18 @@ def start_server(data_dir, port: int | None = None, **env) -> tuple[subprocess.P
     raise RuntimeError("the server did not answer within 60 s")
 
 
+@pytest.fixture(scope="session")
+def synth_bench(tmp_path_factory):
+    """Two small synthetic frames (320x240, two demo objects each, perch-jax synth's generator) in
+    BOP layout: the service tests are about the service, not the estimates."""
+    from perch_jax.data.synth import SynthConfig, generate
+
+    root = tmp_path_factory.mktemp("synth-bench") / "bench"
+    cfg = SynthConfig(scenes=2, objects=(2, 2), clutter=(0, 0), models="demo", seed=5, wall_probability=0.0, width=320, height=240)
+    generate(root, cfg)
+    return root
+
+
 def stop_server(proc: subprocess.Popen) -> None:
     proc.terminate()
     try:

@@ -4,6 +4,7 @@ are not redone), and cancelling stops a job within one frame."""
 
 from __future__ import annotations
 
+import shutil
 import signal
 import sqlite3
 import time
@@ -19,13 +20,10 @@ CONFIG = {"time_limit": 300, "max_expansions": 5, "grid_step": 0.08, "yaw_step_d
 
 
 @pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    from perch_jax.data.synth import SynthConfig, generate
-
+def data_dir(tmp_path_factory, synth_bench):
+    """A server data dir with the synthetic frames under it (jobs name folders under the data dir)."""
     d = tmp_path_factory.mktemp("perch-data")
-    # small frames (320x240): the test is about the job store, not the estimates
-    cfg = SynthConfig(scenes=2, objects=(2, 2), clutter=(0, 0), models="demo", seed=5, wall_probability=0.0, width=320, height=240)
-    generate(d / "bench", cfg)
+    shutil.copytree(synth_bench, d / "bench")
     return d
 
 
@@ -116,14 +114,14 @@ def test_submit_and_job_commands(data_dir, tmp_path, capsys):
 
 
 def test_a_full_queue_answers_429_with_retry_after(data_dir, tmp_path):
-    """With no room to wait (PERCH_JAX_MAX_WAITING=0) an estimate that arrives while a job's frame
-    holds the device gets 429 and a Retry-After header, not a hang."""
+    """With one estimate at a time and no room to wait (PERCH_JAX_MAX_RUNNING=1,
+    PERCH_JAX_MAX_WAITING=0) an estimate that arrives while a job's frame holds the device gets 429 and a Retry-After header, not a hang."""
     import base64
 
     from perch_jax.data.bop import BopDataset
 
     ds = BopDataset(data_dir / "bench")
-    proc, url = start_server(data_dir, PERCH_JAX_MAX_WAITING=0)
+    proc, url = start_server(data_dir, PERCH_JAX_MAX_RUNNING=1, PERCH_JAX_MAX_WAITING=0)
     try:
         with httpx.Client(base_url=url, timeout=60) as c:
             g = ds.ground_truth(1, 0)[0]

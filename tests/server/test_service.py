@@ -130,6 +130,25 @@ def test_bad_input_is_a_4xx_naming_the_field(server, bop, uploaded):
         big = c.post("/v1/scenes", content=b"x" * (9 << 20), headers={"content-type": "application/json"})
         assert big.status_code == 413 and big.json()["field"] == "body"
 
+        def chunks():  # no Content-Length: a chunked body is capped as it is read
+            for _ in range(9):
+                yield b"x" * (1 << 20)
+
+        big = c.post("/v1/scenes", content=chunks(), headers={"content-type": "application/json"})
+        assert big.status_code == 413 and big.json()["field"] == "body"
+
+
+def test_an_api_key_guards_every_v1_route(tmp_path):
+    proc, url = start_server(tmp_path, PERCH_JAX_API_KEY="s3cret")
+    try:
+        assert httpx.get(url + "/v1/health").status_code == 401
+        r = httpx.get(url + "/v1/models", headers={"X-API-Key": "s3cre"})
+        assert r.status_code == 401 and r.json()["field"] == "X-API-Key"
+        assert httpx.get(url + "/v1/models", headers={"X-API-Key": "s3cret"}).json() == []
+        assert httpx.get(url + "/healthz").status_code == 200  # the liveness probe needs no key
+    finally:
+        stop_server(proc)
+
 
 def test_score_over_http_equals_in_process_scoring(server, bop, uploaded):
     """A successor batch scored by /v1/score: the same counts as the library's Scorer on the same
@@ -175,8 +194,9 @@ def _npy(a) -> bytes:
 
 
 def test_estimate_cli_over_the_service_gives_the_local_answer(server, bop, uploaded, tmp_path, capsys):
-    """``perch-jax estimate --server`` (models and frame uploaded, estimated there) writes the same
-    BOP results, poses to the printed digit, as ``perch-jax estimate`` here, with an expansion
+    """``perch-jax estimate --server`` (models and frame uploaded, estimated there) and
+    ``--remote-scorer`` (the search here, its scoring there) write the same BOP results, poses to
+    the printed digit, as ``perch-jax estimate`` here, with an expansion
     budget (reproducible); the service counts the request in /metrics."""
     import csv
 
@@ -186,15 +206,18 @@ def test_estimate_cli_over_the_service_gives_the_local_answer(server, bop, uploa
     base += ["--yaw-step", "45", "--time-limit", "300"]
     assert main([*base, "--out", str(tmp_path / "local.csv")]) == 0
     assert main([*base, "--out", str(tmp_path / "remote.csv"), "--server", server]) == 0
-    rows = [list(csv.reader(open(tmp_path / f"{w}.csv"))) for w in ("local", "remote")]
-    assert rows[0][0] == rows[1][0] and len(rows[0]) == len(rows[1]) > 1
-    for a, b in zip(rows[0][1:], rows[1][1:]):
-        assert a[:6] == b[:6]  # scene, image, object, score, R, t; not the time
+    assert main([*base, "--out", str(tmp_path / "scorer.csv"), "--remote-scorer", server]) == 0  # search here, scoring there
+    rows = [list(csv.reader(open(tmp_path / f"{w}.csv"))) for w in ("local", "remote", "scorer")]
+    assert rows[0][0] == rows[1][0] == rows[2][0] and len(rows[0]) == len(rows[1]) == len(rows[2]) > 1
+    for a, b, c in zip(rows[0][1:], rows[1][1:], rows[2][1:]):
+        assert a[:6] == b[:6] == c[:6]  # scene, image, object, score, R, t; not the time
     text = httpx.get(server + "/metrics").text
     assert 'perch_requests_total{route="/v1/estimate",status="200"}' in text
     # an unreachable server and a bad option are errors naming what is wrong, not tracebacks
     capsys.readouterr()
     assert main([*base, "--out", str(tmp_path / "x.csv"), "--server", "http://127.0.0.1:9"]) == 1
+    assert "error: server:" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "x.csv"), "--remote-scorer", "http://127.0.0.1:9"]) == 1
     assert "error: server:" in capsys.readouterr().err
     assert main([*base[:-2], "--time-limit", "100000", "--out", str(tmp_path / "x.csv"), "--server", server]) == 2
     assert "config.time_limit" in capsys.readouterr().err
