@@ -9,9 +9,10 @@ generator; ``real`` YCB-Video scenes 1 and 2 of ../shared/real. Searches take th
 turn. The default config is cheap and reproducible (coarse grid, no polish, an expansion budget
 far inside the time limit), so every mode must give the same answers, which the script checks.
 Each mode runs after one warm-up estimate per frame (compilation of the sequential shapes
-excluded; the coalesced shapes compile inside the shared mode's time, as in a fresh service).
-Reported: wall seconds per mode, estimates per second, and the shared device's calls (how many
-served several searches, the largest).
+excluded); the modes take turns for ``--rounds`` rounds and the last round is reported (the
+shared mode's first round also compiles the coalesced shapes, as a fresh service does; every
+round is listed). Reported: wall seconds per mode, estimates per second, and the shared
+device's calls (how many served several searches, the largest).
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ def main() -> int:
     p.add_argument("--frames", choices=["synth", "real"], default="synth")
     p.add_argument("--config", default=json.dumps(CONFIG))
     p.add_argument("--wait", type=float, default=0.002, help="the shared device's max_wait (s)")
+    p.add_argument("--rounds", type=int, default=2, help="rounds of each mode (the last is reported: warm)")
     p.add_argument("--json")
     a = p.parse_args()
     from perch_jax import EstimatorConfig, estimate
@@ -50,7 +52,9 @@ def main() -> int:
         from perch_jax.data.synth import SynthConfig, generate
 
         root = pathlib.Path(tempfile.mkdtemp()) / "bench"
-        generate(root, SynthConfig(scenes=2, objects=(2, 2), clutter=(0, 0), models="demo", seed=5, wall_probability=0.0, width=320, height=240))
+        generate(
+            root, SynthConfig(scenes=2, objects=(2, 2), clutter=(0, 0), models="demo", seed=5, wall_probability=0.0, width=320, height=240)
+        )
         ds = BopDataset(root)
         images = [(s, i) for s in ds.scene_ids() for i in ds.image_ids(s)]
     cfg = EstimatorConfig(**json.loads(a.config))
@@ -74,9 +78,8 @@ def main() -> int:
     out = {"searches": a.searches, "frames": a.frames, "config": json.loads(a.config), "max_wait": a.wait}
     answers = {}
 
-    t0 = time.perf_counter()
-    answers["sequential"] = [one(k, Scorer()) for k in range(a.searches)]
-    out["sequential_s"] = time.perf_counter() - t0
+    rounds = {"sequential": [], "own_devices": [], "shared_device": []}
+    dev = Device(max_wait=a.wait)
 
     def threaded(make):
         res = [None] * a.searches
@@ -92,9 +95,17 @@ def main() -> int:
             x.join()
         return res, time.perf_counter() - t
 
-    answers["own_devices"], out["own_devices_s"] = threaded(Scorer)
-    dev = Device(max_wait=a.wait)
-    answers["shared_device"], out["shared_device_s"] = threaded(lambda: Scorer(device=dev))
+    for _ in range(a.rounds):
+        t0 = time.perf_counter()
+        answers["sequential"] = [one(k, Scorer()) for k in range(a.searches)]
+        rounds["sequential"].append(time.perf_counter() - t0)
+        answers["own_devices"], t = threaded(Scorer)
+        rounds["own_devices"].append(t)
+        answers["shared_device"], t = threaded(lambda: Scorer(device=dev))  # one Device across rounds, as in a service
+        rounds["shared_device"].append(t)
+    for m, ts in rounds.items():
+        out[m + "_s"] = ts[-1]
+        out[m + "_rounds_s"] = [round(t, 2) for t in ts]
     out["device"] = dict(dev.stats)
     out["same_answers"] = all(answers[m] == answers["sequential"] for m in answers)
     for m in ("sequential", "own_devices", "shared_device"):

@@ -25,6 +25,18 @@ class InputError(PerchError, ValueError):
         super().__init__(f"{field}: {message}")
 
 
+class Busy(PerchError):
+    """Too much work is waiting; try again after ``retry_after`` seconds (a service answers 429)."""
+
+    def __init__(self, message: str, retry_after: int = 1):
+        self.retry_after = max(1, int(retry_after))
+        super().__init__(message)
+
+
+class DeviceFull(Busy):
+    """The device's queue of scoring work is full (a service answers 503)."""
+
+
 class NotFoundError(PerchError, KeyError):
     """An id (model, scene handle, job) is unknown."""
 

@@ -25,7 +25,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 import perch_jax
-from perch_jax.errors import InputError, NotFoundError
+from perch_jax.errors import Busy, DeviceFull, InputError, NotFoundError
 from server import arrays, frames
 from server import schemas as S
 from server.jobs import JobStore, Worker, check_state
@@ -42,7 +42,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app):
-        worker_box["w"] = w = Worker(jobs, lambda spec, frame: _job_frame(spec, frame))
+        worker_box["w"] = w = Worker(jobs, _job_frame)
         w.start()
         yield
         w.stop()
@@ -68,7 +68,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
         with dev_lock:
             if "d" not in scorer_box:
-                scorer_box["d"] = Device(max_wait=settings.batch_wait, on_request=metrics.scoring_call, on_call=metrics.device_batch)
+                scorer_box["d"] = Device(
+                    max_wait=settings.batch_wait, max_pending=settings.max_queued_hypotheses,
+                    on_request=metrics.scoring_call, on_call=metrics.device_batch,
+                )  # fmt: skip
             return scorer_box["d"]
 
     def new_scorer():
@@ -94,8 +97,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JSONResponse({"field": e.field, "message": str(e)}, status_code=404)
 
     @app.exception_handler(Busy)
-    async def _busy(request: Request, e: Busy):
+    async def _busy(request: Request, e: Busy):  # too many estimates waiting for a turn
         return JSONResponse({"field": None, "message": str(e)}, status_code=429, headers={"Retry-After": str(e.retry_after)})
+
+    @app.exception_handler(DeviceFull)
+    async def _full(request: Request, e: DeviceFull):  # the device's queue of scoring work is full
+        return JSONResponse({"field": None, "message": str(e)}, status_code=503, headers={"Retry-After": str(e.retry_after)})
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, e: StarletteHTTPException):  # unknown routes, wrong methods
@@ -198,26 +205,45 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         obs = f["observation"]
         return S.SceneInfo(id=sid, width=obs.camera.width, height=obs.camera.height, valid_pixels=int(obs.valid.sum()))
 
-    @app.post("/v1/score", response_model=S.ScoreResponse)
-    def score(req: S.ScoreRequestIn) -> S.ScoreResponse:
+    def _poses(cands: S.Candidates, field: str = "poses") -> np.ndarray:
+        poses = arrays.decode(cands.poses, field, 16 * settings.max_score_batch)
+        if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
+            raise InputError(field, f"must be (B, 4, 4) with B >= 1, got shape {list(poses.shape)}")
+        if len(cands.model_ids) not in (1, len(poses)):
+            raise InputError(
+                field.replace("poses", "model_ids"), f"give one id, or one per pose ({len(poses)}), got {len(cands.model_ids)}"
+            )
+        return poses
+
+    def _score(sc, handle: str, model_ids: list[str], parent: list, poses: np.ndarray, opts: S.ScoreOptions, model_of=None):
+        """(ScoreResult, (B,) edge costs) of candidates (one model id or one per (B, 4, 4) pose,
+        added to ``parent`` PlacementIn's) in scene ``handle`` of scorer ``sc``; models from the
+        store, or ``model_of(id)``."""
         from perch_jax.scoring.scorer import Placement, ScoreRequest, edge_cost
 
+        for mid in dict.fromkeys([*model_ids, *(p.model_id for p in parent)]):
+            sc.add_model((model_of or models.get)(mid), mid)
+        parent = [Placement.of(p.model_id, p.pose) for p in parent]
+        ids = model_ids * len(poses) if len(model_ids) == 1 else model_ids
+        res = sc.score(ScoreRequest(handle, ids, poses.astype(np.float64), parent, clutter=opts.clutter, residual=opts.residual))
+        cost = edge_cost(
+            res.counts,
+            alpha=opts.alpha if opts.clutter else None,
+            normalize=opts.normalize,
+            residual=res.residual,
+            n_observed=res.n_observed,
+        )
+        return res, cost
+
+    @app.post("/v1/score", response_model=S.ScoreResponse)
+    def score(req: S.ScoreRequestIn) -> S.ScoreResponse:
         f = scenes.get(req.scene_id)
-        poses = arrays.decode(req.poses, "poses", 16 * settings.max_score_batch)
-        if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
-            raise InputError("poses", f"must be (B, 4, 4) with B >= 1, got shape {list(poses.shape)}")
-        if len(req.model_ids) not in (1, len(poses)):
-            raise InputError("model_ids", f"give one id, or one per pose ({len(poses)}), got {len(req.model_ids)}")
+        poses = _poses(req)
         sc = scorer()
         for mid in dict.fromkeys([*req.model_ids, *(p.model_id for p in req.parent)]):
-            sc.add_model(models.get(mid), mid)
+            models.info(mid)  # unknown ids: 404 before the frame is registered
         handle = _scene_handle(sc, f, req.delta, req.scoring_width)
-        parent = [Placement.of(p.model_id, p.pose) for p in req.parent]
-        ids = req.model_ids * len(poses) if len(req.model_ids) == 1 else req.model_ids
-        res = sc.score(ScoreRequest(handle, ids, poses.astype(np.float64), parent, clutter=req.clutter, residual=req.residual))
-        cost = edge_cost(
-            res.counts, alpha=req.alpha if req.clutter else None, normalize=req.normalize, residual=res.residual, n_observed=res.n_observed
-        )
+        res, cost = _score(sc, handle, req.model_ids, req.parent, poses, req)
         return S.ScoreResponse(
             counts={k: arrays.encode(np.asarray(v, np.int32)) for k, v in res.counts.items()}, cost=arrays.encode(np.asarray(cost, np.float32)),
             residual=None if res.residual is None else arrays.encode(np.asarray(res.residual, np.int32)),
@@ -290,12 +316,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 state["running"] -= 1
             slots.release()
 
-    def _estimate(f: dict, objects: list[str], cfg, queue: bool = True) -> dict:
+    def _estimate(f: dict, objects: list[str], cfg, queue: bool = True, on_incumbent=None) -> dict:
         from perch_jax import estimate as run
 
         objs = [models.get(m) for m in objects]
         with turn(queue):
-            res = run(f["observation"], objs, cfg, camera_from_table=f["camera_from_table"], up=f["up"], scorer=new_scorer())
+            res = run(
+                f["observation"],
+                objs,
+                cfg,
+                camera_from_table=f["camera_from_table"],
+                up=f["up"],
+                scorer=new_scorer(),
+                on_incumbent=on_incumbent,
+            )
         return _finite(res.to_dict())
 
     @app.post("/v1/estimate", response_model=S.EstimateResponse)
@@ -317,10 +351,53 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise InputError("bop", f"{rel!r} is not a BOP dataset under the data dir (no models/ folder)")
         return root
 
-    def _job_frame(spec: dict, frame: dict) -> dict:
+    def _score_frame(spec: dict, frame: dict) -> dict:
+        """One frame of a scoring job: every candidate's cost and counts (lists, in order)."""
+        opts = S.ScoreOptions(**spec.get("score", {}))
+        sc = new_scorer()
+        if "bop" in frame:
+            from perch_jax.data.bop import BopDataset
+
+            ds = BopDataset(_bop_root(frame["bop"]))
+            s, i = frame["scene_id"], frame["im_id"]
+            gts = [g for g in ds.ground_truth(s, i) if not frame["obj_ids"] or g.obj_id in frame["obj_ids"]]
+            if not gts:
+                raise InputError("obj_ids", f"image {s}/{i} has none of these objects in its ground truth")
+            loaded = {f"obj_{g.obj_id:06d}": ds.load_model(g.obj_id) for g in gts}
+            ids, parent, poses = [f"obj_{g.obj_id:06d}" for g in gts], [], np.stack([g.pose for g in gts])
+            obs, extra = ds.observation(s, i), {"obj_ids": [g.obj_id for g in gts]}
+            model_of = loaded.__getitem__
+        else:
+            u = S.ScoreFrame(**frame)
+            ids, parent, poses, model_of = u.model_ids, u.parent, _poses(u), None
+            s, i, extra = u.scene_id, u.im_id, {}
+            obs = frames.from_request(u.frame, settings.max_image_pixels)["observation"]
+        handle = sc.add_scene(obs, delta=opts.delta, scoring_width=opts.scoring_width)
+        with turn(queue=False):
+            res, cost = _score(sc, handle, ids, parent, poses, opts, model_of)
+        ids = ids * len(poses) if len(ids) == 1 else ids
+        return _finite(
+            {"scene_id": s, "im_id": i, "model_ids": ids, "cost": [float(c) for c in cost]}
+            | extra
+            | {
+                "counts": {k: [int(x) for x in v] for k, v in res.counts.items()},
+                "n_observed": res.n_observed,
+                "window_exact": res.window_exact,
+            }
+            | ({"residual": [int(x) for x in res.residual]} if res.residual is not None else {})
+        )
+
+    def _job_frame(spec: dict, frame: dict, emit) -> dict:
         """One frame of a job (the worker's call): its answer as JSON, with BOP result rows
-        (``estimates``: obj_id, score 1 / (1 + edge cost), pose, time)."""
+        (``estimates``: obj_id, score 1 / (1 + edge cost), pose, time); its anytime incumbents
+        are emitted as ``incumbent`` events as the search finds them. Scoring jobs: _score_frame."""
+        if spec.get("kind") == "score":
+            return _score_frame(spec, frame)
         cfg = _config(S.EstimatorOptions(**spec["config"]))
+
+        def incumbent(d):
+            emit("incumbent", _finite(d))
+
         t0 = time.perf_counter()
         if "bop" in frame:
             from perch_jax.data.bop import BopDataset
@@ -330,11 +407,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             s, i = frame["scene_id"], frame["im_id"]
             ids = frame["obj_ids"] or [g.obj_id for g in ds.ground_truth(s, i)]
             with turn(queue=False):
-                res, ests, dt = estimate_image(ds, s, i, ids, cfg, scorer=new_scorer())
+                res, ests, dt = estimate_image(ds, s, i, ids, cfg, scorer=new_scorer(), on_incumbent=incumbent)
             rows = [{"obj_id": e.obj_id, "score": e.score, "pose": e.pose.tolist(), "time": e.time} for e in ests]
             return _finite({"scene_id": s, "im_id": i, "status": res.status, "cost": res.cost, "estimates": rows})
         u = S.UploadedFrame(**frame)
-        out = _estimate(frames.from_request(u.frame, settings.max_image_pixels), u.objects, cfg, queue=False)
+        out = _estimate(frames.from_request(u.frame, settings.max_image_pixels), u.objects, cfg, queue=False, on_incumbent=incumbent)
         dt = time.perf_counter() - t0
         obj_of = dict(zip(u.objects, u.obj_ids or [0] * len(u.objects)))
         rows = [
@@ -345,10 +422,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.post("/v1/jobs", response_model=S.JobInfo, status_code=201)
     def submit(req: S.JobRequest) -> dict:
-        if (req.bop is None) == (req.frames is None):
-            raise InputError("bop", "give exactly one of bop (a folder under the data dir) and frames")
+        uploaded = req.frames if req.kind == "estimate" else req.score_frames
+        other = "frames" if req.kind == "estimate" else "score_frames"
+        if (req.bop is None) == (uploaded is None):
+            raise InputError("bop", f"give exactly one of bop (a folder under the data dir) and {other} for a job of kind {req.kind!r}")
+        wrong = req.score_frames if req.kind == "estimate" else req.frames
+        if wrong is not None:
+            raise InputError("score_frames" if req.kind == "estimate" else "frames", f"not for a job of kind {req.kind!r}")
         _config(req.config)  # bad options fail now, not in every frame
-        spec = {"config": req.config.model_dump(exclude_none=True)}
+        spec = {"kind": req.kind, "config": req.config.model_dump(exclude_none=True), "score": req.score.model_dump()}
+        if req.kind == "score":
+            if not 0.0005 <= req.score.delta <= 0.05:
+                raise InputError("score.delta", f"must be between 0.5 mm and 50 mm (in metres), got {req.score.delta!r}")
         if req.bop is not None:
             from perch_jax.data.bop import BopDataset
 
@@ -356,6 +441,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             scene_ids = ds.scene_ids() if req.scene_ids is None else req.scene_ids
             todo = [{"bop": req.bop, "scene_id": s, "im_id": i, "obj_ids": req.obj_ids} for s in scene_ids for i in ds.image_ids(s)]
             spec |= {"bop": req.bop, "scene_ids": req.scene_ids, "obj_ids": req.obj_ids}
+        elif req.kind == "score":
+            for k, u in enumerate(req.score_frames):  # check every frame, model and pose array now
+                frames.from_request(u.frame, settings.max_image_pixels)
+                for m in dict.fromkeys([*u.model_ids, *(p.model_id for p in u.parent)]):
+                    models.info(m)
+                _poses(u, f"score_frames.{k}.poses")
+            todo = [u.model_dump() for u in req.score_frames]
         else:
             for k, u in enumerate(req.frames):  # check every frame and model now
                 frames.from_request(u.frame, settings.max_image_pixels)
@@ -385,6 +477,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/v1/jobs/{job_id}/result", responses={200: {"content": {"application/json": {}, "text/csv": {}}}})
     def job_result(job_id: str, request: Request):
         out = jobs.results(job_id)
+        if "text/csv" in request.headers.get("accept", "") and jobs.get(job_id)["spec"].get("kind") == "score":
+            lines = ["scene_id,im_id,index,model_id,cost"]
+            for r in out:
+                if r["ok"]:
+                    lines += [
+                        f"{r['scene_id']},{r['im_id']},{k},{m},{'' if c is None else f'{c:.6f}'}"
+                        for k, (m, c) in enumerate(zip(r["model_ids"], r["cost"]))
+                    ]
+            return PlainTextResponse("\n".join(lines) + "\n", media_type="text/csv")
         if "text/csv" in request.headers.get("accept", ""):
             from perch_jax.data.bop import Estimate, results_csv
 
@@ -398,13 +499,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.get("/v1/jobs/{job_id}/events")
     async def job_events(job_id: str):
         """Server-sent events: ``progress`` (the job's state and frames done) whenever it changes,
-        and ``end`` when the job is done, cancelled or failed."""
+        ``incumbent`` (a frame's search found a cheaper complete scene: ``{"frame", "cost", "w",
+        "seconds", "objects"}``, objects as in an estimate's answer) as they come, and ``end``
+        when the job is done, cancelled or failed. Each event has an ``id`` (its sequence number
+        for incumbents)."""
         jobs.get(job_id)
 
         async def stream():
-            last = None
+            last, seq = None, 0
             while True:
                 j = await run_in_threadpool(jobs.get, job_id)
+                for ev in await run_in_threadpool(jobs.events, job_id, seq):
+                    seq = ev["seq"]
+                    yield f"id: {seq}\nevent: {ev['kind']}\ndata: {json.dumps({'frame': ev['frame']} | ev['data'])}\n\n"
                 now = (j["state"], j["frames_done"])
                 if now != last:
                     last = now
@@ -423,12 +530,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return jobs.get(job_id)
 
     return app
-
-
-class Busy(Exception):
-    def __init__(self, message: str, retry_after: int):
-        super().__init__(message)
-        self.retry_after = retry_after
 
 
 def _finite(x):

@@ -7,6 +7,11 @@ queued or running job and estimates its frames that have no result yet; a frame'
 row, inserted once (primary key job, frame), so a server killed at any moment and restarted
 resumes its jobs without redoing finished frames or writing any twice. Cancelling marks the job;
 the worker stops before its next frame.
+
+Each start of a frame is counted before it runs (table ``attempts``): a frame that took the
+server down ``MAX_ATTEMPTS`` times (out of memory, say) is recorded as failed instead of being
+tried at every restart. Events of a running frame (anytime incumbents) go to table ``events``,
+which the service streams (``GET /v1/jobs/{id}/events``).
 """
 
 from __future__ import annotations
@@ -19,7 +24,9 @@ import time
 import traceback
 import uuid
 
-from perch_jax.errors import InputError, NotFoundError, PerchError
+from perch_jax.errors import Busy, InputError, NotFoundError, PerchError
+
+MAX_ATTEMPTS = 3
 
 STATES = ("queued", "running", "done", "cancelled", "failed")
 SCHEMA = """
@@ -31,6 +38,12 @@ CREATE TABLE IF NOT EXISTS frames (
   job_id TEXT NOT NULL, idx INTEGER NOT NULL, ok INTEGER NOT NULL, result TEXT NOT NULL, seconds REAL NOT NULL,
   finished REAL NOT NULL, PRIMARY KEY (job_id, idx)
 );
+CREATE TABLE IF NOT EXISTS attempts (job_id TEXT NOT NULL, idx INTEGER NOT NULL, n INTEGER NOT NULL, PRIMARY KEY (job_id, idx));
+CREATE TABLE IF NOT EXISTS events (
+  seq INTEGER PRIMARY KEY AUTOINCREMENT, job_id TEXT NOT NULL, idx INTEGER NOT NULL, kind TEXT NOT NULL, data TEXT NOT NULL,
+  at REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS events_of_job ON events (job_id, seq);
 """
 
 
@@ -108,6 +121,28 @@ class JobStore:
             )
             db.execute("UPDATE jobs SET updated = ? WHERE id = ?", (time.time(), job_id))
 
+    def begin_attempt(self, job_id: str, idx: int) -> int:
+        """Count a start of frame ``idx``; returns how many starts it had before this one."""
+        with self._db() as db:
+            row = db.execute("SELECT n FROM attempts WHERE job_id = ? AND idx = ?", (job_id, idx)).fetchone()
+            db.execute("INSERT OR REPLACE INTO attempts VALUES (?, ?, ?)", (job_id, idx, (row[0] if row else 0) + 1))
+        return row[0] if row else 0
+
+    def add_event(self, job_id: str, idx: int, kind: str, data: dict) -> None:
+        with self._db() as db:
+            db.execute(
+                "INSERT INTO events (job_id, idx, kind, data, at) VALUES (?, ?, ?, ?, ?)",
+                (job_id, idx, kind, json.dumps(data), time.time()),
+            )
+
+    def events(self, job_id: str, after: int = 0) -> list[dict]:
+        """The job's events after sequence number ``after``: {seq, frame, kind, data}."""
+        with self._db() as db:
+            rows = db.execute(
+                "SELECT seq, idx, kind, data FROM events WHERE job_id = ? AND seq > ? ORDER BY seq", (job_id, after)
+            ).fetchall()
+        return [{"seq": r["seq"], "frame": r["idx"], "kind": r["kind"], "data": json.loads(r["data"])} for r in rows]
+
     def set_state(self, job_id: str, state: str, error: str | None = None, only_from: tuple = ()) -> bool:
         """Set a job's state (only from the states ``only_from``, if given); whether it changed."""
         q = "UPDATE jobs SET state = ?, updated = ?, error = COALESCE(?, error) WHERE id = ?"
@@ -134,8 +169,10 @@ class JobStore:
 class Worker:
     """Runs the jobs of a store, one frame at a time, in a daemon thread.
 
-    ``run_frame(spec, frame) -> dict`` estimates one frame (the service's estimate); an
-    InputError or other PerchError in a frame is that frame's failed result, not the job's.
+    ``run_frame(spec, frame, emit) -> dict`` estimates one frame (the service's estimate);
+    ``emit(kind, data)`` records an event of the frame. An InputError or other PerchError in a
+    frame is that frame's failed result, not the job's; Busy (the device's queue is full) waits
+    and tries the frame again.
     """
 
     def __init__(self, store: JobStore, run_frame, poll: float = 0.5):
@@ -180,11 +217,26 @@ class Worker:
                 continue
             if self._stop.is_set() or self.store.get(jid)["state"] != "running":  # cancelled, or shutting down
                 return
+            before = self.store.begin_attempt(jid, idx)
+            if before >= MAX_ATTEMPTS:
+                msg = f"the server stopped {before} times while estimating this frame (out of memory?); not tried again"
+                self.store.record(jid, idx, False, {"error": {"field": None, "message": msg}}, 0.0)
+                continue
             t0 = time.perf_counter()
-            try:
-                result, ok = self.run_frame(job["spec"], self.store.frame(jid, idx)), True
-            except PerchError as e:
-                result, ok = {"error": {"field": getattr(e, "field", None), "message": str(e)}}, False
+
+            def emit(kind, data, idx=idx):
+                self.store.add_event(jid, idx, kind, data)
+
+            while True:
+                try:
+                    result, ok = self.run_frame(job["spec"], self.store.frame(jid, idx), emit), True
+                except Busy as e:
+                    if self._stop.wait(e.retry_after):
+                        return
+                    continue
+                except PerchError as e:
+                    result, ok = {"error": {"field": getattr(e, "field", None), "message": str(e)}}, False
+                break
             self.store.record(jid, idx, ok, result, time.perf_counter() - t0)
         self.store.set_state(jid, "done", only_from=("running",))
 

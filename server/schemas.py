@@ -73,21 +73,33 @@ class PlacementIn(BaseModel):
     pose: list[float] = Field(min_length=16, max_length=16, description="row-major 4x4 camera-from-model (m)")
 
 
-class ScoreRequestIn(BaseModel):
-    """Candidates added to a partial scene (``parent``, empty: single-object poses): the successor
-    batch of one search expansion."""
+class ScoreOptions(BaseModel):
+    """How candidates are scored: C-PERCH clutter (with penalty ``alpha``), the residual term,
+    the outlier threshold ``delta`` (m), the scoring image width, cost normalisation."""
 
     model_config = ConfigDict(extra="forbid")
-    scene_id: str
-    model_ids: list[str] = Field(min_length=1, description="one per candidate, or one for all")
-    poses: ArrayPayload = Field(description="(B, 4, 4) camera-from-model poses, metres")
-    parent: list[PlacementIn] = Field(default_factory=list)
     clutter: bool = True
     residual: bool = False
     delta: float = 0.005
     scoring_width: int = 160
     alpha: float = 0.5
     normalize: bool = True
+
+
+class Candidates(BaseModel):
+    """Candidates added to a partial scene (``parent``, empty: single-object poses): the successor
+    batch of one search expansion."""
+
+    model_config = ConfigDict(extra="forbid")
+    model_ids: list[str] = Field(min_length=1, description="one per candidate, or one for all")
+    poses: ArrayPayload = Field(description="(B, 4, 4) camera-from-model poses, metres")
+    parent: list[PlacementIn] = Field(default_factory=list)
+
+
+class ScoreRequestIn(Candidates, ScoreOptions):
+    """Candidates scored against a registered frame (``scene_id``)."""
+
+    scene_id: str
 
 
 class ScoreResponse(BaseModel):
@@ -209,17 +221,33 @@ class UploadedFrame(BaseModel):
     obj_ids: list[int] | None = None
 
 
+class ScoreFrame(Candidates):
+    """One frame of a scoring job and its candidates (see Candidates); ``scene_id``/``im_id`` name it."""
+
+    frame: Frame
+    scene_id: int = 0
+    im_id: int = 0
+
+
 class JobRequest(BaseModel):
-    """Frames to estimate, one after another: every image of a BOP folder under the server's data
-    dir (``bop``, optionally only ``scene_ids``; the objects are ``obj_ids`` or each image's ground
-    truth's), or ``frames`` uploaded with the job. ``config``: as for /v1/estimate."""
+    """Frames to work through, one after another.
+
+    ``kind`` "estimate" (default): every image of a BOP folder under the server's data dir
+    (``bop``, optionally only ``scene_ids``; the objects are ``obj_ids`` or each image's ground
+    truth's), or ``frames`` uploaded with the job; ``config`` as for /v1/estimate.
+    ``kind`` "score": the candidates of ``score_frames`` (uploaded), or the ground-truth poses of
+    every image of ``bop`` (each object alone, or only ``obj_ids``), scored with ``score``'s
+    options; a frame's result holds every candidate's cost and counts."""
 
     model_config = ConfigDict(extra="forbid")
+    kind: Literal["estimate", "score"] = "estimate"
     bop: str | None = None
     scene_ids: list[int] | None = None
     obj_ids: list[int] | None = None
     frames: list[UploadedFrame] | None = Field(default=None, max_length=1000)
+    score_frames: list[ScoreFrame] | None = Field(default=None, max_length=1000)
     config: EstimatorOptions = Field(default_factory=EstimatorOptions)
+    score: ScoreOptions = Field(default_factory=ScoreOptions)
 
 
 class JobInfo(BaseModel):

@@ -28,6 +28,9 @@ class Settings(BaseSettings):
     max_score_batch: int = 65536  # candidates in one /v1/score request
     max_time_limit: float = 600.0  # seconds of one synchronous estimate
     max_scorer_sessions: int = 8  # remote scorers open at once (least recently used closed first)
-    max_running: int = 4  # estimates at once (synchronous and job frames; their scoring shares device calls)
+    # estimates at once (synchronous and job frames; their scoring shares device calls). 1: on a
+    # 2-core CPU, 16 estimates one at a time had 1.4x the throughput of 16 at once (BENCHMARKS.md)
+    max_running: int = 1
     batch_wait: float = 0.002  # seconds a scoring call waits for other searches' calls to share a device call
+    max_queued_hypotheses: int = 1 << 18  # candidates queued for the device; beyond it: 503 with Retry-After
     max_waiting: int = 16  # synchronous estimates waiting for a turn; beyond it: 429 with Retry-After

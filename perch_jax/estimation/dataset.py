@@ -10,12 +10,15 @@ from perch_jax.data.bop import BopDataset, Estimate
 from perch_jax.estimation.estimator import estimate
 
 
-def estimate_image(ds: BopDataset, scene_id: int, im_id: int, obj_ids: list[int], cfg, mask=None, progress=None, scorer=None, **table):
+def estimate_image(
+    ds: BopDataset, scene_id: int, im_id: int, obj_ids: list[int], cfg, mask=None, progress=None, scorer=None, on_incumbent=None, **table
+):
     """Estimate ``obj_ids`` (repeat an id for replicates) in one image. Returns (Result, [Estimate], seconds).
 
     Each estimate's BOP score is 1 / (1 + its edge cost) (0 for a non-finite cost); its time is
     the whole image's. ``table`` takes :func:`~perch_jax.estimation.estimator.estimate`'s
-    ``camera_from_table`` and ``up``; ``scorer`` is the Scorer to use (a new one by default).
+    ``camera_from_table`` and ``up``; ``scorer`` is the Scorer to use (a new one by default);
+    ``on_incumbent`` as in ``estimate``.
     """
     models = {}
     for oid in obj_ids:
@@ -23,7 +26,9 @@ def estimate_image(ds: BopDataset, scene_id: int, im_id: int, obj_ids: list[int]
             models[oid] = ds.load_model(oid)
     objs = [models[o] for o in obj_ids]
     t0 = time.perf_counter()
-    res = estimate(ds.observation(scene_id, im_id), objs, cfg, mask=mask, progress=progress, scorer=scorer, **table)
+    res = estimate(
+        ds.observation(scene_id, im_id), objs, cfg, mask=mask, progress=progress, scorer=scorer, on_incumbent=on_incumbent, **table
+    )
     dt = time.perf_counter() - t0
     by_name = {m.name: oid for oid, m in models.items()}
     ests = [

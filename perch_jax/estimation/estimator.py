@@ -35,7 +35,7 @@ from perch_jax.scoring.scorer import Placement
 from perch_jax.search import Limits, improved_mha_star
 
 
-def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansions: int | None = None):
+def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansions: int | None = None, on_better=None):
     """Focal-MHA* over the tree for one alpha (costs depend on alpha; renders do not), anytime.
 
     The first search runs at ``cfg.w``. With ``cfg.anytime``, while time and expansions are left
@@ -44,7 +44,8 @@ def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansio
     scene; it stops early only when a search at w = 1 is solved. With neither a time limit nor an
     expansion budget there is nothing to bound a search at w = 1, so it stops at the first
     solution within ``cfg.w``. ``max_expansions`` (default
-    ``cfg.max_expansions``) bounds the expansions of all the searches together.
+    ``cfg.max_expansions``) bounds the expansions of all the searches together. ``on_better(res,
+    w)`` is called with every search result cheaper than the ones before (an anytime incumbent).
 
     Returns (Result, runs): the best search result, its ``bound`` and ``lower_bound`` those of the
     last search (the tree's edge costs only fall as edges are evaluated, so the last search's
@@ -67,6 +68,8 @@ def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansio
         )
         if best is None or res.cost < best.cost:
             best = res
+            if on_better is not None and res.goal is not None:
+                on_better(res, w)
         if left is not None:
             left -= res.stats.expanded
         # no limit at all: nothing bounds a search at w = 1, so stop at the first solution within w
@@ -146,13 +149,19 @@ def estimate(
     bounds=None,
     scorer=None,
     progress=None,
+    on_incumbent=None,
 ) -> Result:
     """Estimate the poses of ``objects`` (a list of ObjectModel; repeat a model for replicates).
 
     See the module docstring. ``camera_from_table`` ((4, 4), +z up from the table) skips plane
     estimation; ``up`` (3 numbers, camera frame) is the direction the table's normal is looked for
     around instead of image-up; ``mask`` (image) and ``bounds`` (table-frame x_min, x_max, y_min,
-    y_max) restrict the workspace.
+    y_max) restrict the workspace. ``on_incumbent(dict)`` is called whenever the search at
+    ``cfg.alpha`` finds a complete scene cheaper than the ones before, and when the depth-first
+    completion after a search cut short gives a cheaper one: ``{"cost", "source" ("search" or
+    "dive"), "w" (the search's; None for the dive), "seconds", "objects"}`` (objects as in
+    ``Result.to_dict``; their costs may fall later, when the search evaluates their lazy edges).
+    With the Focal-MHA* methods the last incumbent is the answer (greedy and bficp report none).
     """
     cfg = config or EstimatorConfig()
     t0 = time.perf_counter()
@@ -175,8 +184,18 @@ def estimate(
         # 90 % of what is left to the search; the rest for a dive if it finds no complete scene
         left = None if cfg.time_limit is None else max(0.5, 0.9 * (cfg.time_limit - (time.perf_counter() - t0)))
         anytime = {}
+
+        def incumbent(gids, cost, source, w=None):
+            objs = [o.to_dict() for o in objects_of(tree, gids)]
+            on_incumbent({"cost": float(cost), "source": source, "w": w, "seconds": round(time.perf_counter() - t0, 3), "objects": objs})
+
+        def better(a):
+            if on_incumbent is None or a != cfg.alpha:
+                return None
+            return lambda r, w: incumbent(r.goal.gids, r.cost, "search", w)
+
         for a in alphas:
-            res, tries = search(tree, a, None if left is None else left / len(alphas))
+            res, tries = search(tree, a, None if left is None else left / len(alphas), on_better=better(a))
             anytime[a] = tries
             say(
                 f"alpha {a:g}: {res.status}, cost {res.cost:.4f}, {sum(t['expanded'] for t in tries)} expansions in {len(tries)} searches (w {tries[-1]['w']:g} last) [{time.perf_counter() - t0:.1f} s]"
@@ -193,6 +212,8 @@ def estimate(
         if dived is not None and (res.goal is None or dived[1] < res.cost):
             gids, cost = dived
             objs = objects_of(tree, gids)
+            if on_incumbent is not None:
+                incumbent(gids, cost, "dive")
             lb = res.lower_bound
             status = "fallback" if res.goal is None else res.status
             bound = cost / lb if lb > 0 and math.isfinite(lb) else math.inf

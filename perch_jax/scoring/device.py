@@ -17,8 +17,10 @@ before it does, it waits at most ``max_wait`` seconds for a call from every othe
 seen in the last ``active_window`` seconds, then takes all that is pending (at most
 ``max_rows`` candidates per device call; the rest go in further calls). Calls that arrive while
 the device runs are taken by the next leader. A lone search never waits. The queue is bounded by
-its callers: each search thread has one call pending at most, and a service bounds the number
-of searches (``PERCH_JAX_MAX_RUNNING``, 429 beyond ``PERCH_JAX_MAX_WAITING``).
+its callers (each search thread has one call pending at most; a service bounds the number of
+searches: ``PERCH_JAX_MAX_RUNNING``, 429 beyond ``PERCH_JAX_MAX_WAITING``) and, as a last guard,
+by ``max_pending`` candidates: a call that would queue more raises errors.DeviceFull (a
+service's 503 with Retry-After) rather than wait without bound.
 
 Counts are integers computed per candidate by the same kernel from the same rows, so coalesced
 results equal sequential ones exactly (tests/scoring/test_device.py checks it).
@@ -34,6 +36,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
+from perch_jax.errors import DeviceFull
 from perch_jax.geometry import render as R
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.scoring import cost as C
@@ -93,12 +96,20 @@ class Device:
       active_window: a thread that called within this many seconds is waited for.
       on_call: called after every device call with (candidates, chunks, distinct threads).
       on_request: called with the candidates of every scoring call (Device.counts) a search makes.
+      max_pending: most candidates queued for the device (None: no bound).
     """
 
     def __init__(
-        self, max_wait: float = 0.002, max_rows: int = 4 * R.MAX_BATCH, active_window: float = 0.25, on_call=None, on_request=None
+        self,
+        max_wait: float = 0.002,
+        max_rows: int = 4 * R.MAX_BATCH,
+        active_window: float = 0.25,
+        on_call=None,
+        on_request=None,
+        max_pending: int | None = None,
     ):
         self.max_wait, self.max_rows, self.active_window = float(max_wait), int(max_rows), float(active_window)
+        self.max_pending = max_pending
         self.on_call, self.on_request = on_call, on_request
         self._models: dict[str, dict] = {}
         self._volumes: list = []
@@ -108,6 +119,7 @@ class Device:
         self._pending: list[Chunk] = []
         self._leader = False
         self._seen: dict[int, float] = {}
+        self._shapes: set = set()  # (depth shape, contexts) of the kernel calls so far: each compiled once
         self.stats = collections.Counter()
 
     # -- models -------------------------------------------------------------------------------
@@ -160,6 +172,11 @@ class Device:
         for c in chunks:
             c.client = me
         with self._cv:
+            rows = sum(c.n for c in chunks)
+            queued = sum(c.n for c in self._pending)
+            if self.max_pending is not None and queued and queued + rows > self.max_pending:
+                self.stats["refused"] += 1
+                raise DeviceFull(f"{queued} candidates are waiting for the device; try again shortly", retry_after=1)
             now = time.monotonic()
             self._seen[me] = now
             self._pending.extend(chunks)
@@ -259,6 +276,8 @@ class Device:
             if clients > 1:
                 self.stats["coalesced_calls"] += 1
             self.stats["max_rows"] = max(self.stats["max_rows"], real)
+            self._shapes.add((tuple(depth.shape), K, c0.radius, tuple(c0.points.shape)))
+            self.stats["shapes"] = len(self._shapes)
             if self.on_call is not None:
                 self.on_call(real, len(part), clients)
         except BaseException as e:  # every waiting caller gets the error, none hangs

@@ -43,12 +43,12 @@ def _correct(ds, gts, models, res) -> dict[int, bool]:
     return out
 
 
-def _estimate(scene, **kw):
+def _estimate(scene, on_incumbent=None, **kw):
     from perch_jax import EstimatorConfig, estimate
 
     ds, gts, models = scene
     cfg = EstimatorConfig(**({"time_limit": 60.0} | kw))  # generous: a cold CI machine compiles first
-    return estimate(ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg)
+    return estimate(ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg, on_incumbent=on_incumbent)
 
 
 @pytest.fixture(scope="module")
@@ -218,13 +218,19 @@ def test_replicates_can_all_be_not_found(scene):
 
 
 def test_expansion_budget_is_reproducible_and_never_an_error(scene):
-    """max_expansions with no time limit gives the same poses twice; a hypothesis budget far below
-    the grid's size is met by keeping the best-supported hypotheses, not by an error."""
+    """max_expansions with no time limit gives the same poses twice (the second run also reports
+    its anytime incumbents: each cheaper than the one before, the last the answer); a hypothesis
+    budget far below the grid's size is met by keeping the best-supported hypotheses, not by an
+    error."""
     a = _estimate(scene, method="cperch", time_limit=None, max_expansions=30)
-    b = _estimate(scene, method="cperch", time_limit=None, max_expansions=30)
+    inc = []
+    b = _estimate(scene, inc.append, method="cperch", time_limit=None, max_expansions=30)
     assert [o.model for o in a.objects] == [o.model for o in b.objects] and a.cost == b.cost
     for x, y in zip(a.objects, b.objects):
         np.testing.assert_array_equal(x.pose, y.pose)
+    assert inc and all(x["cost"] > y["cost"] for x, y in zip(inc, inc[1:])) and all(x["objects"] for x in inc)
+    assert inc[-1]["cost"] == pytest.approx(b.cost, abs=1e-9)  # the answer, from the search or the depth-first completion
+    assert sorted(o["model"] for o in inc[-1]["objects"]) == sorted(o.model for o in b.objects)
     # each search checks its budget once per round of queues (3 here): it may overshoot by 2
     assert sum(r["expanded"] for r in a.stats["searches"]) <= 30 + 2 * len(a.stats["searches"])
     small = _estimate(scene, method="greedy", max_hypotheses=300)

@@ -140,3 +140,48 @@ def test_an_error_in_a_shared_device_call_reaches_its_callers(searches, demo_mod
     dev.bank = real
     again = scorer.score_candidates(cid).counts  # the device is not left stuck
     assert all(np.array_equal(good[k], again[k]) for k in good)
+
+
+def test_a_full_device_queue_refuses_with_device_full(searches, demo_models):
+    """Past max_pending queued candidates a call raises DeviceFull (a service's 503 with
+    Retry-After) instead of queueing without bound; a lone call bigger than the bound still runs."""
+    from perch_jax.errors import DeviceFull
+
+    dev = Device(max_wait=0.0, max_pending=100)
+    scorer = Scorer(device=dev)
+    for m in demo_models.values():
+        scorer.add_model(m)
+    h = scorer.add_scene(searches[0]["observation"])
+    cid = scorer.add_candidates(h, "bottle", searches[0]["bottle"][:200])
+    assert len(scorer.score_candidates(cid).counts["j_r"]) == 200  # nothing queued: runs
+    release = threading.Event()
+    real = dev._run
+
+    def slow(batch):  # hold the device while a second caller arrives
+        release.wait(60)
+        real(batch)
+
+    dev._run = slow
+    first = threading.Thread(target=scorer.score_candidates, args=(cid,))
+    first.start()
+    for _ in range(200):
+        if dev._leader:
+            break
+        threading.Event().wait(0.05)
+    other = Scorer(device=dev)
+    other.add_model(demo_models["bottle"])
+    h2 = other.add_scene(searches[1]["observation"])
+    c2 = other.add_candidates(h2, "bottle", searches[1]["bottle"][:80])
+    waiter = threading.Thread(target=other.score_candidates, args=(c2,))
+    waiter.start()  # 80 queued (the first call's 200 are on the device, not queued)
+    for _ in range(200):
+        if dev._pending:
+            break
+        threading.Event().wait(0.05)
+    with pytest.raises(DeviceFull) as e:
+        other.score_candidates(c2)  # 80 queued + 80 > 100
+    assert e.value.retry_after >= 1
+    release.set()
+    first.join(60)
+    waiter.join(60)
+    assert dev.stats["refused"] == 1

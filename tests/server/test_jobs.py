@@ -67,6 +67,7 @@ def test_a_job_survives_kill_9_and_cancel_stops_within_a_frame(data_dir):
             assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time" and len(lines) == 1 + n_est and n_est >= 2
             events = c.get(f"/v1/jobs/{jid}/events").text
             assert "event: progress" in events and events.rstrip().endswith('data: {"state": "done"}')
+            assert "event: incumbent" in events  # the frames' searches streamed their anytime incumbents
             # cancel: a running job stops after the frame it is on; a queued one never starts
             a = c.post("/v1/jobs", json={"bop": "bench", "config": CONFIG}).json()["id"]
             b = c.post("/v1/jobs", json={"bop": "bench", "config": CONFIG}).json()["id"]
@@ -137,3 +138,114 @@ def test_a_full_queue_answers_429_with_retry_after(data_dir, tmp_path):
             c.delete(f"/v1/jobs/{jid}")
     finally:
         stop_server(proc)
+
+
+def test_a_frame_that_keeps_killing_the_server_is_failed_not_retried_forever(tmp_path):
+    """Every start of a frame is counted in the store before it runs; a frame started MAX_ATTEMPTS
+    times without a result (each start took the server down) is recorded as failed, and the
+    job goes on with the next frame."""
+    from server.jobs import MAX_ATTEMPTS, JobStore, Worker
+
+    store = JobStore(tmp_path)
+    jid = store.create({"config": {}}, [{"n": 0}, {"n": 1}])
+    for _ in range(MAX_ATTEMPTS):  # three servers died in frame 0
+        store.begin_attempt(jid, 0)
+    ran = []
+
+    def run_frame(spec, frame, emit):
+        ran.append(frame["n"])
+        emit("incumbent", {"cost": 0.5})
+        return {"n": frame["n"]}
+
+    w = Worker(store, run_frame, poll=0.05)
+    w.start()
+    try:
+        for _ in range(200):
+            if store.get(jid)["state"] == "done":
+                break
+            time.sleep(0.05)
+    finally:
+        w.stop()
+    assert ran == [1]
+    res = {r["frame"]: r for r in store.results(jid)}
+    assert not res[0]["ok"] and "stopped 3 times" in res[0]["error"]["message"]
+    assert res[1]["ok"] and res[1]["n"] == 1
+    assert [(e["frame"], e["kind"], e["data"]) for e in store.events(jid)] == [(1, "incumbent", {"cost": 0.5})]
+
+
+def test_scoring_jobs_give_the_scorers_costs(data_dir):
+    """A scoring job of a BOP folder scores every image's ground-truth poses (each object alone),
+    one of uploaded frames scores their candidates (with a parent): per candidate the costs and
+    counts of the library's Scorer on the same frame, models and poses; CSV: one row each."""
+    import base64
+    import io
+
+    import numpy as np
+
+    from perch_jax.data.bop import BopDataset
+    from perch_jax.scoring.scorer import Placement, Scorer, ScoreRequest, edge_cost
+
+    ds = BopDataset(data_dir / "bench")
+    proc, url = start_server(data_dir)
+    try:
+        with httpx.Client(base_url=url, timeout=60) as c:
+            r = c.post("/v1/jobs", json={"kind": "score", "bop": "bench", "score": {"clutter": True, "alpha": 0.5}})
+            assert r.status_code == 201, r.text
+            jid = r.json()["id"]
+            gts = ds.ground_truth(1, 0)
+            g0, g1 = gts[0], gts[1]
+            mids = {}
+            for g in gts:
+                mi = ds.model_info(g.obj_id)
+                mids[g.obj_id] = c.post(
+                    "/v1/models", files={"file": (mi.path.name, mi.path.read_bytes())}, data={"units": mi.units}
+                ).json()["id"]
+            rng = np.random.default_rng(1)
+            poses = np.repeat(g1.pose[None], 20, 0)
+            poses[1:, :3, 3] += rng.normal(0, 0.02, (19, 3))
+            b = io.BytesIO()
+            np.save(b, poses)
+            cam, scale = ds.camera(1, 0)
+            k = {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "width": cam.width, "height": cam.height}
+            frame = {"intrinsics": k, "depth_png": base64.b64encode(ds.depth_path(1, 0).read_bytes()).decode(), "depth_scale": scale}
+            sf = {
+                "frame": frame, "model_ids": [mids[g1.obj_id]], "poses": {"format": "npy", "data": base64.b64encode(b.getvalue()).decode()},
+                "parent": [{"model_id": mids[g0.obj_id], "pose": g0.pose.reshape(-1).tolist()}], "scene_id": 1,
+            }  # fmt: skip
+            up = c.post("/v1/jobs", json={"kind": "score", "score_frames": [sf]})
+            assert up.status_code == 201, up.text
+            bad = c.post("/v1/jobs", json={"kind": "score", "frames": []})
+            assert bad.status_code == 422 and bad.json()["field"] == "bop"
+            done = [_wait(c, j, lambda x: x["state"] in ("done", "failed"), 600) for j in (jid, up.json()["id"])]
+            assert [d["state"] for d in done] == ["done", "done"] and done[0]["frames"] == len(ds.scene_ids())
+            res = c.get(f"/v1/jobs/{jid}/result").json()["frames"]
+            res_up = c.get(f"/v1/jobs/{up.json()['id']}/result").json()["frames"][0]
+            csv = c.get(f"/v1/jobs/{jid}/result", headers={"Accept": "text/csv"}).text.strip().splitlines()
+    finally:
+        stop_server(proc)
+    assert csv[0] == "scene_id,im_id,index,model_id,cost" and len(csv) == 1 + sum(len(f["cost"]) for f in res)
+    for f in res:  # the truth of each object alone
+        sc = Scorer()
+        h = sc.add_scene(ds.observation(f["scene_id"], f["im_id"]))
+        for g, oid in zip(ds.ground_truth(f["scene_id"], f["im_id"]), f["obj_ids"]):
+            assert g.obj_id == oid
+            sc.add_model(ds.load_model(oid), f"obj_{oid:06d}")
+        ref = sc.score(
+            ScoreRequest(
+                h,
+                [f"obj_{o:06d}" for o in f["obj_ids"]],
+                np.stack([g.pose for g in ds.ground_truth(f["scene_id"], f["im_id"])]),
+                clutter=True,
+            )
+        )
+        for key, v in ref.counts.items():
+            assert f["counts"][key] == v.tolist(), key
+        np.testing.assert_allclose(f["cost"], edge_cost(ref.counts, alpha=0.5, normalize=True, n_observed=ref.n_observed), rtol=1e-6)
+    sc = Scorer()
+    h = sc.add_scene(ds.observation(1, 0))
+    for g in (g0, g1):
+        sc.add_model(ds.load_model(g.obj_id), mids[g.obj_id])
+    ref = sc.score(ScoreRequest(h, mids[g1.obj_id], poses, [Placement.of(mids[g0.obj_id], g0.pose)], clutter=True))
+    for key, v in ref.counts.items():
+        assert res_up["counts"][key] == v.tolist(), key
+    assert res_up["model_ids"] == [mids[g1.obj_id]] * 20

@@ -184,6 +184,27 @@ def test_score_over_http_equals_in_process_scoring(server, bop, uploaded):
         np.testing.assert_array_equal(got[k], v, err_msg=k)
     assert got["n_r"][0] > 0
 
+    # the SDK, sync and async (four concurrent requests), decodes the same counts
+    import asyncio
+
+    from perch_jax_client import AsyncClient, Client
+
+    parent = [(mid0, g0.pose)]
+    with Client(server) as c:
+        one = c.score(sid.json()["id"], mid1, poses, parent, clutter=True)
+
+    async def many():
+        async with AsyncClient(server) as ac:
+            health = await ac.health()
+            out = await asyncio.gather(*(ac.score(sid.json()["id"], mid1, poses, parent, clutter=True) for _ in range(4)))
+            return health, out
+
+    health, out = asyncio.run(many())
+    assert health["status"] == "ok"
+    for r in [one, *out]:
+        for k, v in ref.counts.items():
+            np.testing.assert_array_equal(r["counts"][k], v, err_msg=k)
+
 
 def _npy(a) -> bytes:
     import io

@@ -7,9 +7,11 @@
                          intrinsics=dict(fx=572.4, fy=573.6, cx=325.3, cy=242.0, width=640, height=480),
                          objects=[model["id"]], config={"time_limit": 30})
 
-Errors come back as :class:`ServiceError` with the HTTP status, the field the server named and
-its message; 429 and 503 are retried with exponential backoff (honouring Retry-After).
-The remote scorer and an async client are not written yet (issue 12).
+``AsyncClient`` has the same methods as coroutines (``await c.estimate(...)``; ``job_events``
+is an async iterator). Answers are dicts typed in :mod:`perch_jax_client.types`. Errors come
+back as :class:`ServiceError` with the HTTP status, the field the server named and its message;
+429 and 503 are retried with exponential backoff (honouring Retry-After). ``RemoteScorer``
+(perch_jax_client.remote) runs a search here with its scoring on the server.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import pathlib
 import time
 
 import httpx
+
+from perch_jax_client import types as T
 
 __version__ = "0.1.0"
 
@@ -54,38 +58,60 @@ def from_array(payload: dict):
     return np.frombuffer(raw, dt).reshape(payload["shape"])
 
 
-class Client:
-    """A client of one perch-jax server (synchronous)."""
+def _error(r: httpx.Response) -> ServiceError:
+    try:
+        body = r.json()
+        field, msg = body.get("field"), body.get("message", r.text)
+    except ValueError:
+        field, msg = None, r.text
+    return ServiceError(r.status_code, field, msg)
 
-    def __init__(self, base_url: str, *, api_key: str | None = None, timeout: float = 600.0, retries: int = 5, backoff: float = 0.5):
-        headers = {"X-API-Key": api_key} if api_key else {}
-        self._http = httpx.Client(base_url=base_url, timeout=timeout, headers=headers)
-        self.retries, self.backoff = retries, backoff
 
-    def _call(self, method: str, url: str, **kw):
-        for attempt in range(self.retries + 1):
-            r = self._http.request(method, url, **kw)
-            if r.status_code in (429, 503) and attempt < self.retries:
-                wait = r.headers.get("retry-after")
-                time.sleep(float(wait) if wait and wait.replace(".", "", 1).isdigit() else self.backoff * 2**attempt)
-                continue
-            if r.status_code >= 400:
-                try:
-                    body = r.json()
-                    field, msg = body.get("field"), body.get("message", r.text)
-                except ValueError:
-                    field, msg = None, r.text
-                raise ServiceError(r.status_code, field, msg)
-            return r.json() if r.content and r.headers.get("content-type", "").startswith("application/json") else None
-        raise AssertionError("unreachable")
+def _retry_after(r: httpx.Response, attempt: int, backoff: float) -> float:
+    wait = r.headers.get("retry-after")
+    return float(wait) if wait and wait.replace(".", "", 1).isdigit() else backoff * 2**attempt
 
-    def health(self) -> dict:
-        return self._call("GET", "/v1/health")
+
+def _json(r: httpx.Response):
+    return r.json() if r.content and r.headers.get("content-type", "").startswith("application/json") else None
+
+
+def _decode_score(r: dict) -> dict:
+    r["counts"] = {k: from_array(v) for k, v in r["counts"].items()}
+    r["cost"] = from_array(r["cost"])
+    if r.get("residual") is not None:
+        r["residual"] = from_array(r["residual"])
+    return r
+
+
+class _SSE:
+    """Server-sent event lines in, (event, data dict) pairs out: ``feed(line)`` returns the pair a
+    ``data:`` line completes, else None."""
+
+    def __init__(self):
+        self.event = None
+
+    def feed(self, line: str):
+        import json
+
+        if line.startswith("event:"):
+            self.event = line[6:].strip()
+        elif line.startswith("data:"):
+            return self.event, json.loads(line[5:])
+        return None
+
+
+class _API:
+    """The routes, each built once: ``self._request(method, url, then=f, **httpx kwargs)`` is
+    the answer (Client) or a coroutine of it (AsyncClient), ``then`` applied to the JSON."""
+
+    def health(self) -> T.Health:
+        return self._request("GET", "/v1/health")
 
     # -- models
     def upload_model(
         self, path, *, name: str | None = None, units: str = "auto", symmetry: str | None = None, render_faces: int | None = 1000
-    ) -> dict:
+    ) -> T.ModelInfo:
         """Upload a mesh file; ``render_faces`` None renders the mesh as it is (no decimation)."""
         p = pathlib.Path(path)
         data = (
@@ -93,16 +119,16 @@ class Client:
             | ({"name": name} if name else {})
             | ({"symmetry": symmetry} if symmetry else {})
         )
-        return self._call("POST", "/v1/models", files={"file": (p.name, p.read_bytes())}, data=data)
+        return self._request("POST", "/v1/models", files={"file": (p.name, p.read_bytes())}, data=data)
 
-    def models(self) -> list[dict]:
-        return self._call("GET", "/v1/models")
+    def models(self) -> list[T.ModelInfo]:
+        return self._request("GET", "/v1/models")
 
-    def model(self, model_id: str) -> dict:
-        return self._call("GET", f"/v1/models/{model_id}")
+    def model(self, model_id: str) -> T.ModelInfo:
+        return self._request("GET", f"/v1/models/{model_id}")
 
     def delete_model(self, model_id: str) -> None:
-        self._call("DELETE", f"/v1/models/{model_id}")
+        return self._request("DELETE", f"/v1/models/{model_id}")
 
     # -- frames, scoring, estimation
     @staticmethod
@@ -130,10 +156,10 @@ class Client:
             f["camera_from_table"] = [[float(x) for x in row] for row in camera_from_table]
         return f
 
-    def add_scene(self, intrinsics: dict, **frame) -> dict:
-        return self._call("POST", "/v1/scenes", json=self.frame(intrinsics, **frame))
+    def add_scene(self, intrinsics: dict, **frame) -> T.SceneInfo:
+        return self._request("POST", "/v1/scenes", json=self.frame(intrinsics, **frame))
 
-    def score(self, scene_id: str, model_ids, poses, parent=(), **options) -> dict:
+    def score(self, scene_id: str, model_ids, poses, parent=(), **options) -> T.ScoreResult:
         """Cost terms of candidates (B, 4, 4) added to ``parent`` ((model_id, 4x4 pose) pairs);
         counts and costs come back as numpy arrays."""
         import numpy as np
@@ -141,12 +167,7 @@ class Client:
         ids = [model_ids] if isinstance(model_ids, str) else list(model_ids)
         par = [{"model_id": m, "pose": [float(x) for x in np.asarray(p).reshape(-1)]} for m, p in parent]
         body = {"scene_id": scene_id, "model_ids": ids, "poses": array(poses), "parent": par} | options
-        r = self._call("POST", "/v1/score", json=body)
-        r["counts"] = {k: from_array(v) for k, v in r["counts"].items()}
-        r["cost"] = from_array(r["cost"])
-        if r.get("residual") is not None:
-            r["residual"] = from_array(r["residual"])
-        return r
+        return self._request("POST", "/v1/score", json=body, then=_decode_score)
 
     def estimate(
         self,
@@ -157,7 +178,7 @@ class Client:
         intrinsics: dict | None = None,
         config: dict | None = None,
         **frame_kw,
-    ) -> dict:
+    ) -> T.EstimateResult:
         """Poses of ``objects`` (model ids; repeat one for replicates) in a registered scene, a
         frame body (:meth:`frame`), or a frame given here by :meth:`frame`'s arguments;
         ``config``: fields of perch_jax.EstimatorConfig."""
@@ -166,12 +187,12 @@ class Client:
             body["scene_id"] = scene_id
         else:
             body["frame"] = frame if frame is not None else self.frame(intrinsics, **frame_kw)
-        return self._call("POST", "/v1/estimate", json=body)
+        return self._request("POST", "/v1/estimate", json=body)
 
     # -- jobs
     def submit_job(
         self, *, bop: str | None = None, frames: list | None = None, scene_ids=None, obj_ids=None, config: dict | None = None
-    ) -> dict:
+    ) -> T.JobInfo:
         """A durable job: every image of a BOP folder under the server's data dir (``bop``), or
         ``frames`` ({frame: :meth:`frame`, objects: model ids, scene_id, im_id, obj_ids})."""
         body = {"config": config or {}}
@@ -179,44 +200,64 @@ class Client:
             body |= {"bop": bop, "scene_ids": scene_ids, "obj_ids": obj_ids}
         if frames is not None:
             body["frames"] = frames
-        return self._call("POST", "/v1/jobs", json=body)
+        return self._request("POST", "/v1/jobs", json=body)
 
-    def job(self, job_id: str) -> dict:
-        return self._call("GET", f"/v1/jobs/{job_id}")
+    def job(self, job_id: str) -> T.JobInfo:
+        return self._request("GET", f"/v1/jobs/{job_id}")
 
-    def jobs(self, state: str | None = None) -> list[dict]:
-        return self._call("GET", "/v1/jobs", params={"state": state} if state else None)
+    def jobs(self, state: str | None = None) -> list[T.JobInfo]:
+        return self._request("GET", "/v1/jobs", params={"state": state} if state else None)
 
-    def cancel_job(self, job_id: str) -> dict:
-        return self._call("DELETE", f"/v1/jobs/{job_id}")
+    def cancel_job(self, job_id: str) -> T.JobInfo:
+        return self._request("DELETE", f"/v1/jobs/{job_id}")
 
-    def job_results(self, job_id: str) -> dict:
+    def job_results(self, job_id: str) -> T.JobResults:
         """{job, frames: [per frame: frame, ok, seconds, scene_id, im_id, status, cost, estimates]}."""
-        return self._call("GET", f"/v1/jobs/{job_id}/result")
+        return self._request("GET", f"/v1/jobs/{job_id}/result")
 
     def job_results_csv(self, job_id: str) -> str:
         """The job's estimates as a BOP results CSV."""
-        r = self._http.get(f"/v1/jobs/{job_id}/result", headers={"Accept": "text/csv"})
-        if r.status_code >= 400:
-            raise ServiceError(r.status_code, None, r.text)
-        return r.text
+        return self._request("GET", f"/v1/jobs/{job_id}/result", headers={"Accept": "text/csv"}, text=True)
+
+
+def _finished(j: dict | None) -> bool:
+    return j is not None and j["state"] in ("done", "cancelled", "failed")
+
+
+class Client(_API):
+    """A client of one perch-jax server (synchronous)."""
+
+    def __init__(self, base_url: str, *, api_key: str | None = None, timeout: float = 600.0, retries: int = 5, backoff: float = 0.5):
+        headers = {"X-API-Key": api_key} if api_key else {}
+        self._http = httpx.Client(base_url=base_url, timeout=timeout, headers=headers)
+        self.retries, self.backoff = retries, backoff
+
+    def _request(self, method: str, url: str, then=None, text: bool = False, **kw):
+        for attempt in range(self.retries + 1):
+            r = self._http.request(method, url, **kw)
+            if r.status_code in (429, 503) and attempt < self.retries:
+                time.sleep(_retry_after(r, attempt, self.backoff))
+                continue
+            if r.status_code >= 400:
+                raise _error(r)
+            out = r.text if text else _json(r)
+            return then(out) if then else out
+        raise AssertionError("unreachable")
 
     def job_events(self, job_id: str):
-        """The job's server-sent events as (event, data dict), until it ends."""
-        import json
-
+        """The job's server-sent events as (event, data dict), until it ends: ``progress``,
+        ``incumbent`` (a frame's search found a cheaper scene) and ``end``."""
         with self._http.stream("GET", f"/v1/jobs/{job_id}/events", timeout=None) as r:
             if r.status_code >= 400:
                 r.read()
-                raise ServiceError(r.status_code, None, r.text)
-            event = None
+                raise _error(r)
+            sse = _SSE()
             for line in r.iter_lines():
-                if line.startswith("event:"):
-                    event = line[6:].strip()
-                elif line.startswith("data:"):
-                    yield event, json.loads(line[5:])
+                ev = sse.feed(line)
+                if ev is not None:
+                    yield ev
 
-    def wait_job(self, job_id: str, *, timeout: float | None = None, progress=None, poll: float = 1.0) -> dict:
+    def wait_job(self, job_id: str, *, timeout: float | None = None, progress=None, poll: float = 1.0) -> T.JobInfo:
         """Poll until the job is done, cancelled or failed (``progress(info)`` at each change);
         the last info. TimeoutError after ``timeout`` seconds. Survives the server's restarts."""
         t0, last = time.monotonic(), None
@@ -225,12 +266,11 @@ class Client:
                 j = self.job(job_id)
             except httpx.TransportError:  # the server restarting: try again
                 j = None
-            if j is not None:
-                if progress and (j["state"], j["frames_done"]) != last:
-                    progress(j)
-                    last = (j["state"], j["frames_done"])
-                if j["state"] in ("done", "cancelled", "failed"):
-                    return j
+            if j is not None and progress and (j["state"], j["frames_done"]) != last:
+                progress(j)
+                last = (j["state"], j["frames_done"])
+            if _finished(j):
+                return j
             if timeout is not None and time.monotonic() - t0 > timeout:
                 raise TimeoutError(f"job {job_id} not finished after {timeout} s")
             time.sleep(poll)
@@ -243,6 +283,73 @@ class Client:
 
     def __exit__(self, *exc):
         self.close()
+
+
+class AsyncClient(_API):
+    """A client of one perch-jax server for asyncio: :class:`Client`'s methods as coroutines.
+
+    async with AsyncClient(url) as c:
+        results = await asyncio.gather(*(c.estimate([mid], frame=f) for f in frames))
+    """
+
+    def __init__(self, base_url: str, *, api_key: str | None = None, timeout: float = 600.0, retries: int = 5, backoff: float = 0.5):
+        headers = {"X-API-Key": api_key} if api_key else {}
+        self._http = httpx.AsyncClient(base_url=base_url, timeout=timeout, headers=headers)
+        self.retries, self.backoff = retries, backoff
+
+    async def _request(self, method: str, url: str, then=None, text: bool = False, **kw):
+        import asyncio
+
+        for attempt in range(self.retries + 1):
+            r = await self._http.request(method, url, **kw)
+            if r.status_code in (429, 503) and attempt < self.retries:
+                await asyncio.sleep(_retry_after(r, attempt, self.backoff))
+                continue
+            if r.status_code >= 400:
+                raise _error(r)
+            out = r.text if text else _json(r)
+            return then(out) if then else out
+        raise AssertionError("unreachable")
+
+    async def job_events(self, job_id: str):
+        """The job's server-sent events as (event, data dict), until it ends (an async iterator)."""
+        async with self._http.stream("GET", f"/v1/jobs/{job_id}/events", timeout=None) as r:
+            if r.status_code >= 400:
+                await r.aread()
+                raise _error(r)
+            sse = _SSE()
+            async for line in r.aiter_lines():
+                ev = sse.feed(line)
+                if ev is not None:
+                    yield ev
+
+    async def wait_job(self, job_id: str, *, timeout: float | None = None, progress=None, poll: float = 1.0) -> T.JobInfo:
+        """As :meth:`Client.wait_job`."""
+        import asyncio
+
+        t0, last = time.monotonic(), None
+        while True:
+            try:
+                j = await self.job(job_id)
+            except httpx.TransportError:
+                j = None
+            if j is not None and progress and (j["state"], j["frames_done"]) != last:
+                progress(j)
+                last = (j["state"], j["frames_done"])
+            if _finished(j):
+                return j
+            if timeout is not None and time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"job {job_id} not finished after {timeout} s")
+            await asyncio.sleep(poll)
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def __aenter__(self):
+        return self
+
+    async def __aexit__(self, *exc):
+        await self.aclose()
 
 
 def __getattr__(name):  # RemoteScorer needs perch_jax: imported on first use

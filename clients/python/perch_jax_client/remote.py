@@ -23,14 +23,14 @@ class RemoteScorer:
         from perch_jax_client import Client
 
         self.client = Client(base_url, api_key=api_key, timeout=timeout)
-        self.session = self.client._call("POST", "/v1/scorer")["session"]
+        self.session = self.client._request("POST", "/v1/scorer")["session"]
         self._models: dict[str, str] = {}
         self.calls = 0
 
     def _rpc(self, method: str, *args, **kwargs):
         body = {"args": wire.encode(list(args)), "kwargs": wire.encode(kwargs)}
         self.calls += 1
-        return wire.decode(self.client._call("POST", f"/v1/scorer/{self.session}/{method}", json=body))
+        return wire.decode(self.client._request("POST", f"/v1/scorer/{self.session}/{method}", json=body))
 
     def add_model(self, model, model_id: str | None = None) -> str:
         mid = model_id or model.name
@@ -53,7 +53,7 @@ class RemoteScorer:
 
     def close(self) -> None:
         try:
-            self.client._call("DELETE", f"/v1/scorer/{self.session}")
+            self.client._request("DELETE", f"/v1/scorer/{self.session}")
         except Exception:  # the server may be gone; the session expires there anyway
             pass
         self.client.close()
