@@ -19,6 +19,8 @@ services:
     build: {context: .., dockerfile: docker/Dockerfile.cuda}
     ports: ["8000:8000"]
     volumes: ["perch-data:/data"]
+    # environment:
+    #   PERCH_JAX_MAX_RUNNING: "4"   # searches at once, their scoring coalesced on the GPU (not measured: BENCHMARKS.md)
     deploy:
       resources:
         reservations:

@@ -28,6 +28,10 @@ def add_parser(sub) -> None:
     s.add_argument("--rest-jitter", default="0,0", help="LIFT_MM,TILT_DEG: objects sit up to this far off the table plane (default 0,0)")
     s.add_argument("--models", default="auto", help="ycbv, demo, auto (ycbv when present) or a folder of meshes")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--scene", default="table", choices=["table", "stacked"],
+        help="table: objects at rest on the table; stacked: about half dropped onto others in free 6-DoF poses",
+    )  # fmt: skip
     s.set_defaults(fn=run)
 
 
@@ -73,6 +77,7 @@ def run(args) -> int:
         rest_tilt_deg=tilt,
         seed=args.seed,
         models=args.models,
+        scene=args.scene,
     )
     man = generate(args.out, cfg, progress=say)
     vf = np.concatenate([s["visib_fract"] for s in man["scenes"]])

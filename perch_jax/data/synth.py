@@ -10,6 +10,13 @@ looking at the group, with the chosen sensor's intrinsics at the chosen image si
 with z^2, quantisation, dropouts at depth edges; for the RealSense also flying pixels and stereo
 shadows). Objects are rendered from their full-resolution meshes.
 
+``scene="stacked"`` (``perch-jax synth --scene stacked``) makes 6-DoF scenes: after the table
+placement, about half of each scene's modelled objects (at least one) are re-posed in a uniformly
+random orientation above another object and dropped straight down onto whatever is below
+(:func:`drop`): they come to rest lying on, or leaning against, other objects or the table,
+touching them, in poses no resting-pose grid covers (contact is tested by ray casts from the
+vertices, so it is a touch, not a physically stable pose).
+
 Written per scene (BOP layout, one image ``im_id`` 0 per scene): ``depth/000000.png`` (scale 0.1
 mm), ``scene_camera.json``, ``scene_gt.json``, ``scene_gt_info.json`` (visib_fract,
 px_count_visib, px_count_all, bbox_visib), ``scene_table.json`` (camera-from-table); and for the
@@ -100,6 +107,7 @@ class SynthConfig:
     rest_tilt_deg: float = 0.0
     # Systematic depth error (noise.depth_bias): surfaces appear up to this far behind (mm at 1 m).
     depth_bias_mm: float = 0.0
+    scene: str = "table"  # or "stacked": some objects dropped onto others in free 6-DoF poses
 
 
 @dataclasses.dataclass
@@ -257,6 +265,50 @@ def _off_rest(T: np.ndarray, rng, lift: float, tilt_deg: float) -> np.ndarray:
     return out
 
 
+def drop(mesh: trimesh.Trimesh, T: np.ndarray, below: list[tuple[trimesh.Trimesh, np.ndarray]], floor: float = 0.0) -> np.ndarray:
+    """``T`` (table-from-model) moved straight down until ``mesh`` touches the plane z = ``floor``
+    or one of the meshes ``below`` ((mesh, table-from-model) pairs): the smallest vertical gap
+    found by rays from its vertices downwards onto them and from their vertices upwards onto it."""
+
+    def world(m, P):
+        w = m.copy()
+        w.apply_transform(P)
+        return w
+
+    a = world(mesh, T)
+    gap = float(a.vertices[:, 2].min() - floor)
+    for m, P in below:
+        b = world(m, P)
+        for src, dst, d in ((a, b, -1.0), (b, a, 1.0)):
+            v = src.vertices
+            loc, ray, _ = dst.ray.intersects_location(v, np.tile([0.0, 0.0, d], (len(v), 1)), multiple_hits=False)
+            if len(loc):
+                gap = min(gap, float(np.abs(v[ray, 2] - loc[:, 2]).min()))
+    out = T.copy()
+    out[2, 3] -= gap
+    return out
+
+
+def _stack(items, poses, chosen_n: int, rng) -> list[np.ndarray]:
+    """Re-pose about half of the first ``chosen_n`` (modelled) items, at least one, in a random
+    orientation above another item, and drop each onto what is below (see drop)."""
+    from scipy.spatial.transform import Rotation
+
+    poses = list(poses)
+    k = max(1, chosen_n // 2) if chosen_n > 1 else 0
+    movers = [int(i) for i in rng.permutation(chosen_n)[:k]]
+    for i in movers:
+        others = [j for j in range(len(items)) if j != i]
+        base = int(rng.choice([j for j in others if j not in movers] or others))
+        T = np.eye(4)
+        T[:3, :3] = Rotation.random(random_state=int(rng.integers(1 << 31))).as_matrix()
+        r = 0.5 * float(np.ptp(items[base].mesh.vertices[:, :2], 0).max())
+        T[:2, 3] = poses[base][:2, 3] + rng.uniform(-r, r, 2)
+        T[2, 3] = 1.0  # above everything: the drop brings it down
+        poses[i] = drop(items[i].mesh, T, [(items[j].mesh, poses[j]) for j in others])
+    return poses
+
+
 def _box_item(name, extents, centre) -> tuple[trimesh.Trimesh, np.ndarray]:
     """A room box (table top, floor) finely triangulated: the renderer skips triangles with a vertex
     behind the camera, which for a two-triangle table top seen from above it would be."""
@@ -298,6 +350,8 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
         raise InputError("distance", f"expected 0.3 <= MIN <= MAX <= 3 (m), got {config.distance}")
     if not 0 <= config.depth_bias_mm <= 50:
         raise InputError("depth_bias", f"must be between 0 and 50 mm, got {config.depth_bias_mm}")
+    if config.scene not in ("table", "stacked"):
+        raise InputError("scene", f"must be table or stacked, got {config.scene!r}")
     if not (64 <= config.width <= 4096 and 48 <= config.height <= 4096):
         raise InputError("resolution", f"expected 64-4096 x 48-4096 pixels, got {config.width}x{config.height}")
     lo, hi = config.objects
@@ -353,6 +407,8 @@ def generate(out, config: SynthConfig, progress=None) -> dict:
         if config.rest_lift_mm > 0 or config.rest_tilt_deg > 0:
             for i in range(len(chosen)):
                 poses[i] = _off_rest(poses[i], rng, config.rest_lift_mm / 1000.0, config.rest_tilt_deg)
+        if config.scene == "stacked":
+            poses = _stack(items, poses, len(chosen), rng)
         centre = np.mean([T[:2, 3] for T in poses[: len(chosen)]], 0)
         # A camera a robot would have: no object nearer than 35 cm (corners of the objects'
         # bounding boxes), looking at the group.

@@ -157,3 +157,50 @@ def test_top_down_wide_view_of_a_wall_cut_in_two_by_the_table(tmp_path):
     ds = B.BopDataset(tmp_path)
     ang, dist, _ = plane_error(estimate_table(ds.observation(4, 0)), ds.table(4, 0))
     assert ang < 1.0 and dist < 0.003, (ang, dist)
+
+
+def test_stacked_scenes_have_objects_in_free_poses_touching_others(tmp_path):
+    """``scene="stacked"``: in every scene at least one modelled object lies tilted away from all
+    of its resting poses, touching another object or the table (closest surface within 2 mm) and
+    not sunk into any (no surface sample more than 2 mm inside another mesh), per trimesh's
+    proximity queries on the written BOP models and ground truth."""
+    import trimesh
+
+    root = tmp_path / "stacked"
+    cfg = SynthConfig(
+        scenes=1, objects=(4, 4), clutter=(0, 0), models="demo", seed=3, wall_probability=0.0, width=320, height=240, scene="stacked"
+    )
+    generate(root, cfg)
+    ds = B.BopDataset(root)
+    with pytest.raises(InputError, match="scene"):
+        generate(tmp_path / "bad", SynthConfig(scenes=1, models="demo", scene="heap"))
+    for s in ds.scene_ids():
+        T_ct = ds.table(s, 0)
+        gts = ds.ground_truth(s, 0)
+        world = {}
+        for g in gts:
+            m = ds.load_model(g.obj_id)
+            w = m.mesh.copy()
+            w.apply_transform(np.linalg.inv(T_ct) @ g.pose)  # table frame, +z up, table top at z = 0
+            world[g.obj_id] = (m, w)
+        free = 0
+        for g in gts:
+            m, w = world[g.obj_id]
+            up = (np.linalg.inv(T_ct) @ g.pose)[:3, :3].T @ [0, 0, 1]  # table-up in the model frame
+            rest_ups = [T[:3, :3].T @ [0, 0, 1] for T in m.resting.transforms]
+            if min(math.degrees(math.acos(np.clip(up @ r, -1, 1))) for r in rest_ups) < 15:
+                continue  # at rest (in one of its resting poses)
+            free += 1
+            pts = np.concatenate([w.vertices, trimesh.sample.sample_surface(w, 400, seed=0)[0]])
+            near = float(pts[:, 2].min())  # to the table
+            for o, (_, wo) in world.items():
+                if o == g.obj_id:
+                    continue
+                # both ways: the contact is one mesh's vertex on the other's surface
+                near = min(near, float(trimesh.proximity.closest_point(wo, pts)[1].min()))
+                near = min(near, float(trimesh.proximity.closest_point(w, wo.vertices)[1].min()))
+                depth_inside = trimesh.proximity.signed_distance(wo, pts)  # > 0 inside
+                assert depth_inside.max() < 0.002, (s, g.obj_id, o, depth_inside.max())
+            assert near < 0.002, (s, g.obj_id, near)
+            assert pts[:, 2].min() > -0.002  # not through the table
+        assert free >= 1, s

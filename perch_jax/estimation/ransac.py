@@ -1,0 +1,80 @@
+"""RANSAC pose candidates from correspondences, and the PAC bound of Eq. 6.1 (thesis ch. 6).
+
+Each candidate is the least-squares rigid transform (Kabsch) of three distinct matches drawn
+uniformly at random, independently across candidates. ``t`` candidates of an object contain
+one made of three inliers with probability 1 - (1 - q)^t, q the chance that a triplet is all
+inliers; over objects (union bound) every object has such a candidate with probability at least
+
+    p >= 1 - sum_i (1 - q_i)^t_i        (Eq. 6.1 with q_i = r_i^3; pac_bound)
+
+The thesis takes q = r^3 (draws with replacement); three *distinct* draws have q = C(k,3)/C(n,3),
+a little less, and pac_bound computes that exact version when given the number of matches. The
+thesis reads p as the probability that the optimal scene is among the tree's: the bound is over
+the *candidates* (an all-inlier triplet gives the true pose up to the matches' noise); the
+search's answer is that scene only if the search is exact and the cost prefers the truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from perch_jax.errors import InputError
+from perch_jax.estimation.correspondences import Correspondences
+
+__all__ = ["kabsch", "pac_bound", "ransac_candidates"]
+
+
+def kabsch(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(B, 4, 4) rigid transforms T minimising sum |T p - q|^2 over each batch's point pairs.
+
+    Args: P, Q (B, k, 3) corresponding points (k >= 3). Degenerate sets (collinear) give some
+    minimiser (the SVD's)."""
+    cp, cq = P.mean(1, keepdims=True), Q.mean(1, keepdims=True)
+    H = np.einsum("bki,bkj->bij", P - cp, Q - cq)
+    U, _, Vt = np.linalg.svd(H)
+    V, Ut = Vt.transpose(0, 2, 1), U.transpose(0, 2, 1)
+    D = np.tile(np.eye(3), (len(P), 1, 1))
+    D[:, 2, 2] = np.sign(np.linalg.det(V @ Ut))  # a rotation, not a reflection
+    R = V @ D @ Ut
+    T = np.tile(np.eye(4), (len(P), 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = cq[:, 0] - np.einsum("bij,bj->bi", R, cp[:, 0])
+    return T
+
+
+def ransac_candidates(corr: Correspondences, t: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``t`` candidate poses ((t, 4, 4) camera-from-model) of ``corr``'s model, each from three
+    distinct matches drawn uniformly, and (t, 3) the indices of those matches."""
+    n = len(corr)
+    if n < 3:
+        raise InputError("correspondences", f"RANSAC needs at least 3 matches, got {n}")
+    if t < 1:
+        raise InputError("t", f"must be at least 1, got {t}")
+    idx = np.argsort(rng.random((t, n)), axis=1)[:, :3]
+    return kabsch(corr.model_points[idx], corr.scene_points[idx]), idx
+
+
+def triplet_inlier_probability(inlier_ratio: float, n_matches: int | None = None) -> float:
+    """The chance that a candidate's three matches are all inliers: r^3 as in Eq. 6.1 (draws
+    with replacement), or, given the number of matches n, C(k, 3) / C(n, 3) with k = round(r n)
+    inliers: what ransac_candidates' three distinct draws have (a little below r^3)."""
+    if n_matches is None:
+        return float(inlier_ratio) ** 3
+    n = int(n_matches)
+    k = int(round(inlier_ratio * n))
+    return 0.0 if k < 3 else (k * (k - 1) * (k - 2)) / (n * (n - 1) * (n - 2))
+
+
+def pac_bound(inlier_ratios, candidates, n_matches=None) -> float:
+    """Eq. 6.1: 1 - sum_i (1 - q_i)^t_i, clipped at 0: a lower bound on the probability that every
+    object has a candidate made of three inliers, for objects with inlier ratios r_i and t_i
+    candidates; q_i = r_i^3 (the thesis), or with ``n_matches`` (per object) the exact chance of
+    three distinct draws (triplet_inlier_probability), for which the bound holds for
+    ransac_candidates exactly."""
+    r = np.atleast_1d(np.asarray(inlier_ratios, np.float64))
+    if np.any((r < 0) | (r > 1)):
+        raise InputError("inlier_ratios", "must be in [0, 1]")
+    t = np.broadcast_to(np.asarray(candidates, np.float64), r.shape)
+    n = [None] * len(r) if n_matches is None else np.broadcast_to(np.asarray(n_matches), r.shape)
+    q = np.array([triplet_inlier_probability(ri, ni) for ri, ni in zip(r, n)])
+    return float(max(0.0, 1.0 - np.sum((1.0 - q) ** t)))
