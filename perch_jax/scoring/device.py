@@ -119,7 +119,7 @@ class Device:
         self._pending: list[Chunk] = []
         self._leader = False
         self._seen: dict[int, float] = {}
-        self._shapes: set = set()  # (depth shape, contexts) of the kernel calls so far: each compiled once
+        self._shapes: set = set()  # static shapes of the kernel calls so far (each compiled once)
         self.stats = collections.Counter()
 
     # -- models -------------------------------------------------------------------------------
@@ -166,8 +166,6 @@ class Device:
         Chunks of other threads' calls may share the device calls (module docstring)."""
         if not chunks:
             return []
-        if self.on_request is not None:
-            self.on_request(sum(c.n for c in chunks))
         me = threading.get_ident()
         for c in chunks:
             c.client = me
@@ -177,6 +175,8 @@ class Device:
             if self.max_pending is not None and queued and queued + rows > self.max_pending:
                 self.stats["refused"] += 1
                 raise DeviceFull(f"{queued} candidates are waiting for the device; try again shortly", retry_after=1)
+            if self.on_request is not None:
+                self.on_request(rows)
             now = time.monotonic()
             self._seen[me] = now
             self._pending.extend(chunks)
