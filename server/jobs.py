@@ -124,9 +124,8 @@ class JobStore:
     def begin_attempt(self, job_id: str, idx: int) -> int:
         """Count a start of frame ``idx``; returns how many starts it had before this one."""
         with self._db() as db:
-            row = db.execute("SELECT n FROM attempts WHERE job_id = ? AND idx = ?", (job_id, idx)).fetchone()
-            db.execute("INSERT OR REPLACE INTO attempts VALUES (?, ?, ?)", (job_id, idx, (row[0] if row else 0) + 1))
-        return row[0] if row else 0
+            q = "INSERT INTO attempts VALUES (?, ?, 1) ON CONFLICT (job_id, idx) DO UPDATE SET n = n + 1 RETURNING n"
+            return db.execute(q, (job_id, idx)).fetchone()[0] - 1
 
     def add_event(self, job_id: str, idx: int, kind: str, data: dict) -> None:
         with self._db() as db:

@@ -220,28 +220,53 @@ class _API:
         return self._request("GET", f"/v1/jobs/{job_id}/result", headers={"Accept": "text/csv"}, text=True)
 
 
-def _finished(j: dict | None) -> bool:
-    return j is not None and j["state"] in ("done", "cancelled", "failed")
+def _headers(api_key: str | None) -> dict:
+    return {"X-API-Key": api_key} if api_key else {}
+
+
+def _answer(r: httpx.Response, attempt: int, client, then, text: bool):
+    """(seconds to wait before retrying a 429 / 503, None) or (None, the answer); ServiceError
+    for any other 4xx / 5xx."""
+    if r.status_code in (429, 503) and attempt < client.retries:
+        return _retry_after(r, attempt, client.backoff), None
+    if r.status_code >= 400:
+        raise _error(r)
+    out = r.text if text else _json(r)
+    return None, (then(out) if then else out)
+
+
+class _Wait:
+    """wait_job's bookkeeping, for both clients: ``done(info)`` reports a change to ``progress``,
+    says whether the job has ended, and raises TimeoutError after ``timeout`` seconds."""
+
+    def __init__(self, job_id: str, timeout: float | None, progress):
+        self.job_id, self.timeout, self.progress = job_id, timeout, progress
+        self.t0, self.last = time.monotonic(), None
+
+    def done(self, j: dict | None) -> bool:
+        if j is not None and self.progress and (j["state"], j["frames_done"]) != self.last:
+            self.progress(j)
+            self.last = (j["state"], j["frames_done"])
+        if j is not None and j["state"] in ("done", "cancelled", "failed"):
+            return True
+        if self.timeout is not None and time.monotonic() - self.t0 > self.timeout:
+            raise TimeoutError(f"job {self.job_id} not finished after {self.timeout} s")
+        return False
 
 
 class Client(_API):
     """A client of one perch-jax server (synchronous)."""
 
     def __init__(self, base_url: str, *, api_key: str | None = None, timeout: float = 600.0, retries: int = 5, backoff: float = 0.5):
-        headers = {"X-API-Key": api_key} if api_key else {}
-        self._http = httpx.Client(base_url=base_url, timeout=timeout, headers=headers)
+        self._http = httpx.Client(base_url=base_url, timeout=timeout, headers=_headers(api_key))
         self.retries, self.backoff = retries, backoff
 
     def _request(self, method: str, url: str, then=None, text: bool = False, **kw):
         for attempt in range(self.retries + 1):
-            r = self._http.request(method, url, **kw)
-            if r.status_code in (429, 503) and attempt < self.retries:
-                time.sleep(_retry_after(r, attempt, self.backoff))
-                continue
-            if r.status_code >= 400:
-                raise _error(r)
-            out = r.text if text else _json(r)
-            return then(out) if then else out
+            wait, out = _answer(self._http.request(method, url, **kw), attempt, self, then, text)
+            if wait is None:
+                return out
+            time.sleep(wait)
         raise AssertionError("unreachable")
 
     def job_events(self, job_id: str):
@@ -260,19 +285,14 @@ class Client(_API):
     def wait_job(self, job_id: str, *, timeout: float | None = None, progress=None, poll: float = 1.0) -> T.JobInfo:
         """Poll until the job is done, cancelled or failed (``progress(info)`` at each change);
         the last info. TimeoutError after ``timeout`` seconds. Survives the server's restarts."""
-        t0, last = time.monotonic(), None
+        w = _Wait(job_id, timeout, progress)
         while True:
             try:
                 j = self.job(job_id)
             except httpx.TransportError:  # the server restarting: try again
                 j = None
-            if j is not None and progress and (j["state"], j["frames_done"]) != last:
-                progress(j)
-                last = (j["state"], j["frames_done"])
-            if _finished(j):
+            if w.done(j):
                 return j
-            if timeout is not None and time.monotonic() - t0 > timeout:
-                raise TimeoutError(f"job {job_id} not finished after {timeout} s")
             time.sleep(poll)
 
     def close(self) -> None:
@@ -293,22 +313,17 @@ class AsyncClient(_API):
     """
 
     def __init__(self, base_url: str, *, api_key: str | None = None, timeout: float = 600.0, retries: int = 5, backoff: float = 0.5):
-        headers = {"X-API-Key": api_key} if api_key else {}
-        self._http = httpx.AsyncClient(base_url=base_url, timeout=timeout, headers=headers)
+        self._http = httpx.AsyncClient(base_url=base_url, timeout=timeout, headers=_headers(api_key))
         self.retries, self.backoff = retries, backoff
 
     async def _request(self, method: str, url: str, then=None, text: bool = False, **kw):
         import asyncio
 
         for attempt in range(self.retries + 1):
-            r = await self._http.request(method, url, **kw)
-            if r.status_code in (429, 503) and attempt < self.retries:
-                await asyncio.sleep(_retry_after(r, attempt, self.backoff))
-                continue
-            if r.status_code >= 400:
-                raise _error(r)
-            out = r.text if text else _json(r)
-            return then(out) if then else out
+            wait, out = _answer(await self._http.request(method, url, **kw), attempt, self, then, text)
+            if wait is None:
+                return out
+            await asyncio.sleep(wait)
         raise AssertionError("unreachable")
 
     async def job_events(self, job_id: str):
@@ -327,19 +342,14 @@ class AsyncClient(_API):
         """As :meth:`Client.wait_job`."""
         import asyncio
 
-        t0, last = time.monotonic(), None
+        w = _Wait(job_id, timeout, progress)
         while True:
             try:
                 j = await self.job(job_id)
             except httpx.TransportError:
                 j = None
-            if j is not None and progress and (j["state"], j["frames_done"]) != last:
-                progress(j)
-                last = (j["state"], j["frames_done"])
-            if _finished(j):
+            if w.done(j):
                 return j
-            if timeout is not None and time.monotonic() - t0 > timeout:
-                raise TimeoutError(f"job {job_id} not finished after {timeout} s")
             await asyncio.sleep(poll)
 
     async def aclose(self) -> None:
