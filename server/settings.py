@@ -29,7 +29,7 @@ class Settings(BaseSettings):
     max_time_limit: float = 600.0  # seconds of one synchronous estimate
     max_scorer_sessions: int = 8  # remote scorers open at once (least recently used closed first)
     # estimates at once (synchronous and job frames; their scoring shares device calls). 1: on a
-    # 2-core CPU, 16 estimates one at a time had 1.4x the throughput of 16 at once (BENCHMARKS.md)
+    # 2-core CPU, 16 estimates one at a time had 1.4-2.1x the throughput of 16 at once (BENCHMARKS.md)
     max_running: int = 1
     batch_wait: float = 0.002  # seconds a scoring call waits for other searches' calls to share a device call
     max_queued_hypotheses: int = 1 << 18  # candidates queued for the device; beyond it: 503 with Retry-After
