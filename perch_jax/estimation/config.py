@@ -10,7 +10,8 @@ import numpy as np
 from perch_jax.errors import InputError
 
 SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering
-METHODS = ("perch", "cperch", "d2p", "greedy", "bficp")
+METHODS = ("perch", "cperch", "d2p", "greedy", "bficp", "ransac-tree", "ransac-greedy")
+RANSAC_METHODS = ("ransac-tree", "ransac-greedy")
 
 
 @dataclasses.dataclass
@@ -92,6 +93,17 @@ class EstimatorConfig:
     polish: after the root cull, refine each survivor again by a wider 6-DoF ICP (25 iterations,
     3/4 of a grid and of a yaw step, twice max_tilt_deg) at the search's width, keeping whichever
     of its two poses costs less alone (hypotheses._polish); needs icp and a 6-DoF set-up.
+
+    RANSAC-Tree ("ransac-tree", thesis ch. 6; estimation.ransac_tree) and its greedy baseline
+    ("ransac-greedy": each object's candidate cheapest alone): 6-DoF candidates from
+    correspondences instead of the grid (grid, ICP and resting-pose settings unused).
+    ransac_batch: candidates added per object and episode (the thesis's l); ransac_trials:
+    triplets drawn per batch; ransac_inlier_distance: a match agrees with a pose within this (m);
+    ransac_episodes: the most episodes (None: until the time limit or until RANSAC gives no new
+    candidate; with no limit at all, 3 per object); w_decrement: w falls by this per episode
+    (at least 1); contact: the thesis's DAG variant (a new object may hide placed ones), else
+    the monotone tree; seed: the random draws (a run with the same seed, and no time limit
+    reached, is reproducible).
     """
 
     method: str = "cperch"
@@ -127,6 +139,13 @@ class EstimatorConfig:
     cull_width: int | str | None = "auto"
     stack_on_tops: bool = False
     polish: bool = True
+    ransac_batch: int = 10
+    ransac_trials: int = 500
+    ransac_inlier_distance: float = 0.01
+    ransac_episodes: int | None = None
+    w_decrement: float = 0.5
+    contact: bool = True
+    seed: int = 0
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -155,6 +174,16 @@ class EstimatorConfig:
             if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):
                 also = ' or "auto"' if f != "scoring_width" else ""
                 raise InputError(f, f"must be a whole number of pixels between 16 and 4096{also}, got {v!r}")
+        for f in ("ransac_batch", "ransac_trials"):
+            v = getattr(self, f)
+            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100_000):
+                raise InputError(f, f"must be a whole number between 1 and 100000, got {v!r}")
+        if not 0.0005 <= self.ransac_inlier_distance <= 0.2:
+            raise InputError("ransac_inlier_distance", f"must be between 0.5 mm and 20 cm (in metres), got {self.ransac_inlier_distance}")
+        if self.ransac_episodes is not None and not (isinstance(self.ransac_episodes, int) and self.ransac_episodes >= 1):
+            raise InputError("ransac_episodes", f"must be a whole number >= 1 or None, got {self.ransac_episodes!r}")
+        if not self.w_decrement >= 0:
+            raise InputError("w_decrement", f"must be >= 0, got {self.w_decrement}")
         if self.method == "d2p" and not self.detections:
             raise InputError("detections", "D2P needs detections (label, box, confidence)")
 
@@ -173,7 +202,7 @@ class EstimatorConfig:
 
     @property
     def clutter_mode(self) -> bool:
-        return self.method == "cperch" or (self.method in ("d2p", "greedy", "bficp") and self.clutter)
+        return self.method == "cperch" or (self.method in ("d2p", "greedy", "bficp", *RANSAC_METHODS) and self.clutter)
 
 
 @dataclasses.dataclass

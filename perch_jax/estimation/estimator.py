@@ -25,8 +25,9 @@ import time
 
 import numpy as np
 
+from perch_jax.errors import InputError
 from perch_jax.estimation import baselines, heuristics
-from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
+from perch_jax.estimation.config import RANSAC_METHODS, EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.keys import key_of
 from perch_jax.estimation.problem import set_up
 from perch_jax.estimation.tree import SceneTree
@@ -150,6 +151,8 @@ def estimate(
     scorer=None,
     progress=None,
     on_incumbent=None,
+    correspondences=None,
+    candidates=None,
 ) -> Result:
     """Estimate the poses of ``objects`` (a list of ObjectModel; repeat a model for replicates).
 
@@ -162,8 +165,22 @@ def estimate(
     "dive"), "w" (the search's; None for the dive), "seconds", "objects"}`` (objects as in
     ``Result.to_dict``; their costs may fall later, when the search evaluates their lazy edges).
     With the Focal-MHA* methods the last incumbent is the answer (greedy and bficp report none).
+
+    ``method="ransac-tree"`` (and its baseline "ransac-greedy") estimate 6-DoF poses from
+    ``correspondences`` (Correspondences per model; None: the geometric source) and ``candidates``
+    ({model: (N, 4, 4) camera-from-model poses} from any learner); see
+    :func:`perch_jax.estimation.ransac_tree.estimate_ransac_tree`.
     """
     cfg = config or EstimatorConfig()
+    if cfg.method in RANSAC_METHODS:
+        from perch_jax.estimation.ransac_tree import estimate_ransac_tree
+
+        return estimate_ransac_tree(
+            observation, objects, cfg, correspondences=correspondences, candidates=candidates, camera_from_table=camera_from_table,
+            up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress, on_incumbent=on_incumbent,
+        )  # fmt: skip
+    if correspondences is not None or candidates is not None:
+        raise InputError("correspondences", f"correspondences and candidates are for method 'ransac-tree', not {cfg.method!r}")
     t0 = time.perf_counter()
     problem = set_up(
         observation, objects, cfg, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress

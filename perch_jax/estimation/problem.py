@@ -118,7 +118,26 @@ def auto_cull_width(cam: Camera, models: list[ObjectModel], depth: np.ndarray, s
     return auto_width(cam, models, depth, 40, scoring_width, MIN_OBJECT_PIXELS / 4)
 
 
-def set_up(
+@dataclasses.dataclass
+class Frame:
+    """A validated frame on its table, registered as a scorer scene (what every method needs).
+
+    models: the objects, replicates repeated; unique: name -> ObjectModel; pre: the preprocessed
+    frame (table removed); T_ct, T_tc: camera-from-table and its inverse; scorer and scene: the
+    scorer and the frame's scene at ``config.scoring_width``."""
+
+    say: object
+    t0: float
+    models: list
+    unique: dict
+    pre: Preprocessed
+    T_ct: np.ndarray
+    T_tc: np.ndarray
+    scorer: Scorer
+    scene: str
+
+
+def prepare(
     observation: Observation,
     objects,
     config: EstimatorConfig,
@@ -129,12 +148,9 @@ def set_up(
     bounds=None,
     scorer=None,
     progress=None,
-) -> Problem:
-    """Validate, find the table, preprocess, register the scene and build the hypotheses.
-
-    ``camera_from_table`` (4x4) gives the table instead of estimating it; ``up`` (a camera-frame
-    direction) is the hint the table's normal is looked for around.
-    """
+) -> Frame:
+    """Validate, find the table (or take ``camera_from_table``), keep the points standing on it
+    and register them as a scene of the scorer."""
     config.validate()
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
@@ -161,6 +177,32 @@ def set_up(
     for m in unique.values():
         scorer.add_model(m)
     scene = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.scoring_width)
+    return Frame(say, t0, models, unique, pre, T_ct, T_tc, scorer, scene)
+
+
+def set_up(
+    observation: Observation,
+    objects,
+    config: EstimatorConfig,
+    *,
+    camera_from_table=None,
+    up=None,
+    mask=None,
+    bounds=None,
+    scorer=None,
+    progress=None,
+) -> Problem:
+    """Validate, find the table, preprocess, register the scene and build the hypotheses.
+
+    ``camera_from_table`` (4x4) gives the table instead of estimating it; ``up`` (a camera-frame
+    direction) is the hint the table's normal is looked for around.
+    """
+    f = prepare(
+        observation, objects, config, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress
+    )
+    say, t0, models, unique, pre, T_ct, T_tc, scorer, scene = (
+        f.say, f.t0, f.models, f.unique, f.pre, f.T_ct, f.T_tc, f.scorer, f.scene,
+    )  # fmt: skip
     sc = scorer.scene(scene)
     cam = pre.observation.camera
     shapes = list(unique.values())

@@ -43,7 +43,7 @@ class State:
         return hash(self.key)
 
     def __eq__(self, other):
-        return self.key == other.key
+        return isinstance(other, State) and self.key == other.key
 
     def __len__(self):
         return len(self.gids)

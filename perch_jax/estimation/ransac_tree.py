@@ -1,0 +1,491 @@
+"""RANSAC-Tree (thesis ch. 6, Alg. 4-5): multi-object 6-DoF poses from a densifying search tree.
+
+The tree is PERCH's Monotone Scene Generation Tree, but its object poses are not a grid: they are
+RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimation.correspondences`),
+``cfg.ransac_batch`` more per episode, and any candidate poses a learner gives.
+
+- **Candidates** (:class:`CandidateSource`, Alg. 5). Each batch draws ``cfg.ransac_trials``
+  triplets of distinct matches, drops those whose three pairwise distances differ between model
+  and scene by more than ``cfg.ransac_inlier_distance`` (no triplet of inliers does, up to twice
+  the matches' noise), fits each by Kabsch, refits it on its consensus set (matches within
+  ``ransac_inlier_distance``), ranks the distinct poses by consensus and renders the best
+  ``4 x ransac_batch``; of those the ``ransac_batch`` cheapest by the depth-image fitness (the
+  object's C-PERCH cost alone against the frame) become candidates.
+- **Search** (Alg. 4). A state is a multiset of placed candidates (or "not found"); a successor
+  adds one object in one of its candidates, its edge cost the C-PERCH cost given the objects
+  placed (Eq. 4.2, normalised as Sec. 4.5.3; no lazy edges: there is no ICP). The tree keeps the
+  monotone order (a successor may hide at most ``occlusion_tolerance`` of its visible pixels of
+  the scene before it); ``cfg.contact`` (default) is the thesis's DAG variant, where a successor
+  may hide placed objects (objects in contact). Each episode runs Focal-MHA* at w over the tree as
+  it stands, every edge cost scored before memoised (the thesis re-opens the expanded states;
+  re-searching with the memo costs the same edges once and finds the same paths), then adds a
+  batch of candidates for the next object (round robin) and lowers w by ``cfg.w_decrement``
+  (at least 1).
+- **Incumbents**: every episode's answer cheaper than the ones before, with the PAC bound of
+  Eq. 6.1 (:func:`pac_of`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections import Counter
+
+import numpy as np
+
+from perch_jax.errors import InputError
+from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
+from perch_jax.estimation.correspondences import Correspondences
+from perch_jax.estimation.problem import Frame, auto_search_width, prepare
+from perch_jax.estimation.ransac import kabsch, pac_bound
+from perch_jax.estimation.tree import State
+from perch_jax.scene.observation import Observation, scoring_factor
+from perch_jax.scoring.scorer import Placement, Scorer, edge_cost
+from perch_jax.search import Limits, Successors, improved_mha_star
+
+__all__ = ["CandidateSource", "RansacTree", "estimate_ransac_tree", "pac_of", "rotation_angle"]
+
+NOT_FOUND = -1
+
+
+def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """(N,) angles (rad) between rotations Ra (N, 3, 3) and Rb (3, 3) or (N, 3, 3)."""
+    tr = np.einsum("nij,nij->n", Ra, np.broadcast_to(Rb, Ra.shape))
+    return np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0))
+
+
+class CandidateSource:
+    """RANSAC pose candidates of one model from its correspondences (Alg. 5), batch by batch.
+
+    ``trials`` counts every triplet drawn (the t of Eq. 6.1); ``best_consensus`` the largest
+    consensus set seen, whose share of the matches is the inlier-ratio estimate when the matches'
+    inlier ratio is unknown.
+    """
+
+    def __init__(self, corr: Correspondences, cfg: EstimatorConfig, rng: np.random.Generator, scale: float):
+        if len(corr) < 3:
+            raise InputError("correspondences", f"{corr.model}: RANSAC needs at least 3 matches, got {len(corr)}")
+        self.corr, self.cfg, self.rng = corr, cfg, rng
+        self.tau = cfg.ransac_inlier_distance
+        self.dedupe = (0.1 * scale, math.radians(10.0))  # translation (m), rotation: one candidate per pose
+        self.trials = 0
+        self.best_consensus = 0
+        self.kept = np.zeros((0, 4, 4))
+
+    @property
+    def inlier_ratio(self) -> float:
+        r = self.corr.inlier_ratio
+        return r if r is not None else self.best_consensus / len(self.corr)
+
+    def propose(self, want: int) -> np.ndarray:
+        """(M, 4, 4) camera-from-model poses, at most ``want``, distinct from each other and from
+        the poses kept before (:meth:`keep`), best consensus first."""
+        c, T = self.corr, self.cfg.ransac_trials
+        M, S = c.model_points, c.scene_points
+        n = len(c)
+        idx = np.argsort(self.rng.random((T, n)), axis=1)[:, :3]
+        self.trials += T
+        dm = np.linalg.norm(M[idx] - M[idx[:, [1, 2, 0]]], axis=2)
+        ds = np.linalg.norm(S[idx] - S[idx[:, [1, 2, 0]]], axis=2)
+        rigid = np.all(np.abs(dm - ds) <= self.tau, axis=1)
+        rigid &= np.min(dm, axis=1) > self.tau  # nearly coincident points fix no rotation
+        if not rigid.any():
+            return np.zeros((0, 4, 4))
+        P = kabsch(M[idx[rigid]], S[idx[rigid]])
+        P, support = self._refit(P)
+        self.best_consensus = max(self.best_consensus, int(support.max()))
+        order = np.argsort(-support, kind="stable")
+        out: list[np.ndarray] = []
+        for j in order:
+            if support[j] < 3:
+                break
+            if self._is_new(P[j], out):
+                out.append(P[j])
+                if len(out) >= want:
+                    break
+        return np.array(out).reshape(-1, 4, 4)
+
+    def _refit(self, P: np.ndarray):
+        """Each pose refitted (Kabsch) on its consensus set; (poses, consensus sizes)."""
+        M, S = self.corr.model_points, self.corr.scene_points
+        for _ in range(2):
+            X = np.einsum("bij,nj->bni", P[:, :3, :3], M) + P[:, None, :3, 3]
+            inl = np.linalg.norm(X - S[None], axis=2) <= self.tau
+            k = inl.sum(1)
+            for b in np.flatnonzero(k >= 3):
+                P[b] = kabsch(M[inl[b]][None], S[inl[b]][None])[0]
+        X = np.einsum("bij,nj->bni", P[:, :3, :3], M) + P[:, None, :3, 3]
+        return P, (np.linalg.norm(X - S[None], axis=2) <= self.tau).sum(1)
+
+    def _is_new(self, pose: np.ndarray, batch: list) -> bool:
+        dt, dr = self.dedupe
+        for group in (self.kept, np.array(batch).reshape(-1, 4, 4)):
+            if len(group) == 0:
+                continue
+            near = np.linalg.norm(group[:, :3, 3] - pose[:3, 3], axis=1) < dt
+            if near.any() and np.any(rotation_angle(group[near][:, :3, :3], pose[:3, :3]) < dr):
+                return False
+        return True
+
+    def keep(self, poses: np.ndarray) -> None:
+        self.kept = np.concatenate([self.kept, np.asarray(poses).reshape(-1, 4, 4)])
+
+
+@dataclasses.dataclass
+class CandidateSet:
+    """One batch of a model's candidates, rendered in the scorer: ``cid`` its candidate set,
+    ``poses`` (n, 4, 4) camera-from-model, ``fitness`` (n,) the cost of each alone."""
+
+    cid: str
+    poses: np.ndarray
+    fitness: np.ndarray
+    source: str  # "ransac" or "given"
+
+
+class RansacTree:
+    """The search problem (``start``, ``is_goal``, ``successors``) over the candidates as they stand.
+
+    A placement is (model, batch, index), index NOT_FOUND for "not found"; a state is a
+    :class:`~perch_jax.estimation.tree.State` of placements (multiset equality).
+    """
+
+    def __init__(self, scorer: Scorer, scene, counts: Counter, cfg: EstimatorConfig, n_observed: int):
+        self.scorer, self.scene, self.counts, self.cfg = scorer, scene, counts, cfg
+        self.K = sum(counts.values())
+        self.n_obs = n_observed
+        self.sets: dict[str, list[CandidateSet]] = {m: [] for m in counts}
+        self.memo: dict = {}  # (parent key, model, batch) -> counts of that batch given the parent
+        self.explained: dict = {(): 0}  # state key -> observed points its placements explain (h_overlap)
+        self.scored = 0
+
+    # -- candidates ------------------------------------------------------------------------------
+
+    def add(self, model: str, poses: np.ndarray, source: str, keep: int | None = None) -> CandidateSet | None:
+        """Render ``poses`` (M, 4, 4) of ``model``, score each alone and add the ``keep`` cheapest
+        (all when None) as a new batch of candidates; returns it (None if nothing was given)."""
+        if len(poses) == 0:
+            return None
+        cid = self.scorer.add_candidates(self.scene, model, poses)
+        res = self.scorer.score_candidates(cid, (), clutter=self.cfg.clutter_mode)
+        self.scored += len(poses)
+        fit = self._cost(res.counts)
+        if keep is not None and keep < len(poses):
+            sel = np.sort(np.argsort(fit, kind="stable")[:keep])
+            sub = self.scorer.subset_candidates(cid, sel)
+            self.scorer.drop_candidates(cid)
+            cid, poses, fit = sub, poses[sel], fit[sel]
+        cs = CandidateSet(cid, np.asarray(poses), fit, source)
+        self.sets[model].append(cs)
+        return cs
+
+    def n_candidates(self, model: str) -> int:
+        return sum(len(s.poses) for s in self.sets[model])
+
+    def pose(self, ref) -> np.ndarray | None:
+        model, b, i = ref
+        return None if i == NOT_FOUND else self.sets[model][b].poses[i]
+
+    # -- costs -----------------------------------------------------------------------------------
+
+    def _cost(self, counts: dict) -> np.ndarray:
+        return edge_cost(counts, alpha=self.cfg.alpha if self.cfg.clutter_mode else None, normalize=self.cfg.normalize)
+
+    def batch_counts(self, s: State, model: str, b: int) -> dict:
+        """Counts of batch b of ``model``'s candidates given the placements of ``s`` (memoised)."""
+        key = (s.key, model, b)
+        got = self.memo.get(key)
+        if got is None:
+            parent = self.placements(s)
+            got = self.scorer.score_candidates(self.sets[model][b].cid, parent, clutter=self.cfg.clutter_mode).counts
+            self.scored += len(self.sets[model][b].poses)
+            self.memo[key] = got
+        return got
+
+    def placements(self, s: State) -> list[Placement]:
+        return [Placement.of(r[0], self.pose(r)) for r in s.gids if r[2] != NOT_FOUND]
+
+    # -- the search problem ----------------------------------------------------------------------
+
+    @property
+    def start(self) -> State:
+        return State(())
+
+    def is_goal(self, s: State) -> bool:
+        return len(s) == self.K
+
+    def remaining(self, s: State) -> Counter:
+        return self.counts - Counter(r[0] for r in s.gids)
+
+    def successors(self, s: State) -> Successors:
+        cfg = self.cfg
+        placed = set(s.gids)
+        children, costs = [], []
+        got = self.explained.get(s.key, 0)
+        for model, left in self.remaining(s).items():
+            if left <= 0:
+                continue
+            for b in range(len(self.sets[model])):
+                k = self.batch_counts(s, model, b)
+                cost = self._cost(k)
+                keep = cfg.shown(k) & (cost <= cfg.max_edge_cost)
+                if not cfg.contact:  # the monotone tree: a successor must not hide the scene before it
+                    keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
+                for i in np.flatnonzero(keep).tolist():
+                    ref = (model, b, i)
+                    if ref in placed:
+                        continue
+                    child = State(s.gids + (ref,))
+                    self.explained.setdefault(child.key, got + int(k["n_o"][i]))
+                    children.append(child)
+                    costs.append(float(cost[i]))
+            child = State(s.gids + ((model, NOT_FOUND, NOT_FOUND),))
+            self.explained.setdefault(child.key, got)
+            children.append(child)
+            costs.append(cfg.null_cost)
+        return Successors(children, costs, lazy=False)
+
+    def h_depth(self, s: State) -> float:
+        return float(self.K - len(s))
+
+    def h_overlap(self, s: State) -> float:
+        return max(0.0, 1.0 - self.explained.get(s.key, 0) / max(self.n_obs, 1))
+
+    def edge_terms(self, gids) -> list[tuple]:
+        """Along a path of placements: (ref, counts of its edge as a dict, edge cost)."""
+        out, prefix = [], []
+        for r in gids:
+            s = State(tuple(prefix))
+            if r[2] == NOT_FOUND:
+                out.append((r, {}, self.cfg.null_cost))
+            else:
+                k = self.batch_counts(s, r[0], r[1])
+                t = {kk: int(v[r[2]]) for kk, v in k.items()}
+                out.append((r, t, float(self._cost({kk: v[r[2] : r[2] + 1] for kk, v in k.items()})[0])))
+            prefix.append(r)
+        return out
+
+
+def pac_of(tree: RansacTree, sources: dict) -> dict:
+    """Eq. 6.1 for the candidates as they stand: per model replicated n times, its triplets count
+    once per replicate (the union bound runs over objects).
+
+    ``bound``: 1 - sum_i (1 - q_i)^t_i with q_i the exact chance that three distinct matches are
+    inliers (ransac.triplet_inlier_probability), t_i the triplets drawn so far: a lower bound on
+    the probability that every object had a triplet of inliers among them, when the matches'
+    inlier ratios are the ``inlier_ratios`` used (known for drawn matches, else estimated as the
+    largest consensus share seen, ``estimated``). It is not the probability that the answer is
+    right: a triplet of inliers gives the true pose up to the matches' noise, which becomes a
+    candidate when it ranks among the batch's best by consensus and fitness; the answer is that
+    scene when, besides, the search is exact (w = 1) and the cost prefers the truth. Models with
+    given candidates only (no matches) are left out.
+    """
+    r, t, n, est = [], [], [], False
+    for model, count in tree.counts.items():
+        src = sources.get(model)
+        if src is None:
+            continue
+        est |= src.corr.inlier_ratio is None
+        for _ in range(count):
+            r.append(min(1.0, src.inlier_ratio))
+            t.append(src.trials)
+            n.append(len(src.corr))
+    if not r:
+        return {"bound": None, "inlier_ratios": {}, "trials": {}, "estimated": False}
+    return {
+        "bound": pac_bound(r, t, n),
+        "inlier_ratios": {m: round(s.inlier_ratio, 4) for m, s in sources.items()},
+        "trials": {m: s.trials for m, s in sources.items()},
+        "estimated": bool(est),
+    }
+
+
+def greedy(tree: RansacTree) -> dict:
+    """The thesis's greedy baseline: each object at its candidate cheapest alone (a replicate
+    at the next cheapest), no search; its cost is that path's through the tree, in which a
+    placement that is pruned given the objects before it still counts its cost."""
+    gids = []
+    for m, n in tree.counts.items():
+        refs = sorted(((float(f), (m, b, i)) for b, s in enumerate(tree.sets[m]) for i, f in enumerate(s.fitness)))
+        gids += [r for _, r in refs[:n]] + [(m, NOT_FOUND, NOT_FOUND)] * max(0, n - len(refs))
+    gids = tuple(gids)
+    return {"gids": gids, "cost": sum(c for _, _, c in tree.edge_terms(gids))}
+
+
+def objects_of(tree: RansacTree, frame: Frame, gids) -> list[ObjectEstimate]:
+    out = []
+    for ref, terms, cost in tree.edge_terms(gids):
+        if ref[2] == NOT_FOUND:
+            continue
+        P = tree.pose(ref)
+        Tt = frame.T_tc @ P
+        yaw = math.atan2(Tt[1, 0], Tt[0, 0])
+        out.append(ObjectEstimate(ref[0], P, Tt, -1, float(Tt[0, 3]), float(Tt[1, 3]), float(yaw), cost, terms, False))
+    return out
+
+
+def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng) -> dict:
+    """model -> Correspondences: the given ones (a dict or a list), else the geometric source."""
+    if correspondences is None:
+        from perch_jax.estimation import descriptors
+
+        cam = frame.pre.observation.camera
+        depth = frame.pre.observation.depth
+        pts = cam.backproject(depth)[depth > 0]
+        if len(pts) < 3:
+            raise InputError("depth", "no object points above the table to match models to")
+        return {name: descriptors.geometric(m, pts, rng=rng) for name, m in frame.unique.items()}
+    items = correspondences.values() if isinstance(correspondences, dict) else correspondences
+    out = {}
+    for c in items:
+        if not isinstance(c, Correspondences):
+            raise InputError("correspondences", f"expected Correspondences, got {type(c).__name__}")
+        if c.model not in frame.unique:
+            raise InputError("correspondences.model", f"unknown model {c.model!r}")
+        out[c.model] = c
+    return out
+
+
+def estimate_ransac_tree(
+    observation: Observation,
+    objects,
+    config: EstimatorConfig,
+    *,
+    correspondences=None,
+    candidates=None,
+    camera_from_table=None,
+    up=None,
+    mask=None,
+    bounds=None,
+    scorer=None,
+    progress=None,
+    on_incumbent=None,
+) -> Result:
+    """RANSAC-Tree (module docstring) or, with ``config.method == "ransac-greedy"``, the thesis's
+    greedy baseline: each object's candidate cheapest alone, no search.
+
+    ``correspondences``: Correspondences per model (a dict or a list); None: the geometric source
+    (descriptors.geometric on the object points). ``candidates``: {model: (N, 4, 4)} camera-from-model
+    poses from any learner, added to the first episode's. ``on_incumbent(dict)``: every cheaper
+    answer, with its episode, w, candidates per model and PAC bound (``pac``).
+    """
+    cfg = config
+    frame = prepare(
+        observation, objects, cfg, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress
+    )
+    say, t0 = frame.say, frame.t0
+    deadline = None if cfg.time_limit is None else t0 + cfg.time_limit
+    rng = np.random.default_rng(cfg.seed)
+    corr = _correspondences_of(frame, correspondences, cfg, rng)
+    counts = Counter(m.name for m in frame.models)
+    width = cfg.search_width
+    cam = frame.pre.observation.camera
+    if width == "auto":
+        width = auto_search_width(cam, list(frame.unique.values()), frame.pre.observation.depth, cfg.scoring_width)
+    if width is not None and scoring_factor(cam, width) != scoring_factor(cam, cfg.scoring_width):
+        frame.scorer.drop_scene(frame.scene)  # scored at the search's width, as the grid methods do
+        frame.scene = frame.scorer.add_scene(frame.pre.observation, delta=cfg.delta, scoring_width=width)
+    sc = frame.scorer.scene(frame.scene)
+    tree = RansacTree(frame.scorer, frame.scene, counts, cfg, sc.n_observed)
+    sources = {m: CandidateSource(c, cfg, rng, frame.unique[m].diameter) for m, c in corr.items()}
+    for model, poses in (candidates or {}).items():
+        if model not in frame.unique:
+            raise InputError("candidates", f"unknown model {model!r}")
+        P = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+        if not np.all(np.isfinite(P)):
+            raise InputError("candidates", f"{model}: poses contain NaN or infinity")
+        tree.add(model, P, "given")
+    if not sources and not candidates:
+        raise InputError("correspondences", "give correspondences or candidate poses for at least one model")
+
+    def densify(model: str) -> int:
+        src = sources.get(model)
+        if src is None:
+            return 0
+        P = src.propose(4 * cfg.ransac_batch)
+        cs = tree.add(model, P, "ransac", keep=cfg.ransac_batch)
+        if cs is None:
+            return 0
+        src.keep(cs.poses)
+        return len(cs.poses)
+
+    for model in counts:
+        densify(model)
+    setup_seconds = time.perf_counter() - t0
+    say(f"RANSAC-Tree: {sum(tree.n_candidates(m) for m in counts)} candidates of {len(counts)} models [{setup_seconds:.1f} s]")
+
+    best, episodes, order = None, [], list(counts)
+    w, left = cfg.w, cfg.max_expansions
+    max_ep = cfg.ransac_episodes if cfg.ransac_episodes is not None else (None if (deadline or left) else 3 * len(order))
+    turn, stale = 0, 0
+    if cfg.method == "ransac-greedy":
+        best = dict(greedy(tree), status="solved", bound=math.inf, lower_bound=0.0)
+    res = None
+    while cfg.method != "ransac-greedy":
+        t = None if deadline is None else max(0.0, deadline - time.perf_counter())
+        res = improved_mha_star(tree, None, [tree.h_depth, tree.h_overlap], w=w, variant="focal", limits=Limits(time=t, expansions=left))
+        pac = pac_of(tree, sources)
+        ep = {
+            "episode": len(episodes), "w": w, "status": res.status, "cost": res.cost, "expanded": res.stats.expanded,
+            "candidates": {m: tree.n_candidates(m) for m in counts}, "pac": pac["bound"],
+            "seconds": round(time.perf_counter() - t0, 3),
+        }  # fmt: skip
+        episodes.append(ep)
+        if left is not None:
+            left -= res.stats.expanded
+        if res.goal is not None and (best is None or res.cost < best["cost"]):
+            best = {"gids": res.goal.gids, "cost": res.cost, "pac": pac, "episode": ep["episode"]}
+            if on_incumbent is not None:
+                on_incumbent(
+                    {"cost": float(res.cost), "source": "search", "w": w, "episode": ep["episode"], "seconds": ep["seconds"],
+                     "pac": pac, "candidates": ep["candidates"],
+                     "objects": [o.to_dict() for o in objects_of(tree, frame, res.goal.gids)]}
+                )  # fmt: skip
+        if best is not None:
+            # over the tree as the last search saw it (the loop ends before densifying): solved,
+            # the best cost <= this search's <= w x the tree's optimum; else cost / its lower bound
+            lb = res.lower_bound
+            best["status"] = res.status
+            best["bound"] = w if res.status == "solved" else (best["cost"] / lb if lb > 0 else math.inf)
+            best["lower_bound"] = lb
+        say(
+            f"episode {ep['episode']}: w {w:g}, {res.status}, cost {res.cost:.4f}, {res.stats.expanded} expansions, PAC {pac['bound']} [{ep['seconds']:.1f} s]"
+        )
+        out_of_time = deadline is not None and time.perf_counter() >= deadline
+        if out_of_time or (left is not None and left <= 0) or (max_ep is not None and len(episodes) >= max_ep):
+            break
+        # UPDATECANDIDATEPOSES for the next object with matches (round robin), then lower w
+        added = 0
+        for _ in range(len(order)):
+            model = order[turn % len(order)]
+            turn += 1
+            if model in sources:
+                added = densify(model)
+                break
+        stale = 0 if added else stale + 1
+        if stale >= len(order):  # RANSAC gives no new candidate for any object
+            break
+        w = max(1.0, w - cfg.w_decrement)
+    if best is None:  # no complete scene in time: the greedy one
+        best = dict(greedy(tree), status="fallback", bound=math.inf, lower_bound=0.0)
+    gids = best["gids"]
+    objs = objects_of(tree, frame, gids)
+    ev = frame.scorer.evaluate(frame.scene, [Placement.of(o.model, o.pose) for o in objs])
+    depth = ev.pop("depth")
+    stats = {
+        "episodes": episodes,
+        "expanded": sum(e["expanded"] for e in episodes),
+        "candidates": {m: tree.n_candidates(m) for m in counts},
+        "trials": {m: s.trials for m, s in sources.items()},
+        "matches": {m: len(c) for m, c in corr.items()},
+        "pac": pac_of(tree, sources),  # over the candidates at the end
+        "incumbent_episode": best.get("episode"),
+        "hypotheses_scored": tree.scored,
+        "seconds": round(time.perf_counter() - t0, 3),
+        "setup_seconds": round(setup_seconds, 3),
+        "not_found": sorted(r[0] for r in gids if r[2] == NOT_FOUND),
+    }
+    return Result(
+        objs, float(best["cost"]), float(best["bound"]), best["status"], cfg.method, frame.T_ct, ev,
+        np.where(np.isfinite(depth), depth, 0), frame.scorer.scoring_depth(frame.scene), stats,
+    )  # fmt: skip

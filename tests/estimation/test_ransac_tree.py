@@ -1,0 +1,160 @@
+"""RANSAC-Tree (estimation.ransac_tree) on a generated stacked scene of demo objects.
+
+References independent of the search: the generator's ground truth (ADD-S), networkx's
+shortest path over the explicitly enumerated tree (its successor function expanded exhaustively),
+and the user-facing errors by field name.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from perch_jax.data import metrics as M
+from perch_jax.data.bop import BopDataset
+from perch_jax.errors import InputError
+from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.correspondences import drawn_from_truth
+from perch_jax.estimation.estimator import estimate
+from perch_jax.geometry.volume import sample_surface
+
+
+@pytest.fixture(scope="module")
+def stacked(tmp_path_factory):
+    from perch_jax.data.synth import SynthConfig, generate
+
+    root = tmp_path_factory.mktemp("stacked")
+    cfg = SynthConfig(
+        scenes=1, objects=(3, 3), clutter=(1, 1), models="demo", seed=5, wall_probability=0.0, width=320, height=240, scene="stacked"
+    )
+    generate(root, cfg)
+    ds = BopDataset(root)
+    gts = ds.ground_truth(1, 0)
+    models = {g.obj_id: ds.load_model(g.obj_id) for g in gts}
+    return ds, gts, models
+
+
+def _drawn(ds, gts, models, seed=0, ratio=0.5, n=60):
+    rng = np.random.default_rng(seed)
+    obs = ds.observation(1, 0)
+    cloud = obs.camera.backproject(obs.depth)[obs.depth > 0]
+    return [
+        drawn_from_truth(
+            models[g.obj_id].name,
+            sample_surface(models[g.obj_id].mesh, 500, np.random.default_rng(1))[0],
+            g.pose,
+            n,
+            ratio,
+            rng,
+            scene_points=cloud,
+        )
+        for g in gts
+    ]
+
+
+def _errors(gts, models, res) -> dict:
+    out = {}
+    for g in gts:
+        m = models[g.obj_id]
+        pts = np.asarray(m.mesh.vertices)
+        e = [M.adds(pts, o.pose, g.pose) / m.diameter for o in res.objects if o.model == m.name]
+        out[m.name] = min(e) if e else np.inf
+    return out
+
+
+def test_drawn_matches_find_every_object_and_report_the_pac_bound(stacked):
+    """50 % inlier matches: every object within ADD-S 0.1 d; the result carries Eq. 6.1's bound
+    for the triplets drawn, incumbents fall in cost, and the greedy baseline is no cheaper."""
+    ds, gts, models = stacked
+    corr = _drawn(ds, gts, models)
+    seen = []
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=4, ransac_trials=200)
+    res = estimate(
+        ds.observation(1, 0),
+        [models[g.obj_id] for g in gts],
+        cfg,
+        correspondences=corr,
+        camera_from_table=ds.table(1, 0),
+        on_incumbent=seen.append,
+    )
+    err = _errors(gts, models, res)
+    assert all(e < 0.1 for e in err.values()), err
+    st = res.stats
+    # episode 0 on one batch each; after each of episodes 0-2 one more batch, round robin
+    assert len(st["episodes"]) == 4 and st["trials"] == {c.model: 400 for c in corr}
+    from perch_jax.estimation.ransac import pac_bound
+
+    assert st["pac"]["bound"] == pytest.approx(pac_bound([0.5] * 3, [st["trials"][c.model] for c in corr], [60] * 3), abs=1e-12)
+    assert seen and all(b["cost"] < a["cost"] for a, b in zip(seen, seen[1:])) and seen[-1]["cost"] == pytest.approx(res.cost)
+    assert all(s["pac"]["bound"] is not None for s in seen)
+    g = estimate(ds.observation(1, 0), [models[g.obj_id] for g in gts], EstimatorConfig(method="ransac-greedy", time_limit=None, ransac_trials=200),
+                 correspondences=corr, camera_from_table=ds.table(1, 0))  # fmt: skip
+    assert g.method == "ransac-greedy" and len(g.objects) == len(gts)
+    assert res.cost <= g.cost + 1e-9
+
+
+def test_the_search_returns_the_shortest_path_of_the_tree_networkx_finds(stacked):
+    """w = 1, one episode, 3 candidates per object: the answer's cost is the shortest root-to-goal
+    path of the tree expanded exhaustively (networkx Dijkstra), in both the monotone tree and the
+    DAG variant."""
+    nx = pytest.importorskip("networkx")
+    from perch_jax.estimation import ransac_tree as RT
+
+    ds, gts, models = stacked
+    corr = _drawn(ds, gts, models, seed=2)
+    for contact in (False, True):
+        cfg = EstimatorConfig(
+            method="ransac-tree", w=1.0, time_limit=None, ransac_episodes=1, ransac_batch=3, ransac_trials=100, contact=contact
+        )
+        trees = []
+        orig = RT.RansacTree.__init__
+
+        def spy(self, *a, orig=orig, trees=trees, **k):
+            orig(self, *a, **k)
+            trees.append(self)
+
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(RT.RansacTree, "__init__", spy)
+            res = estimate(
+                ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg, correspondences=corr, camera_from_table=ds.table(1, 0)
+            )
+        tree = trees[0]
+        G, todo, seen = nx.DiGraph(), [tree.start], {tree.start}
+        while todo:
+            s = todo.pop()
+            if tree.is_goal(s):
+                G.add_edge(s, "goal", weight=0.0)
+                continue
+            succ = tree.successors(s)
+            for c, w in zip(succ.states, succ.costs):
+                if not G.has_edge(s, c) or G[s][c]["weight"] > w:
+                    G.add_edge(s, c, weight=w)
+                if c not in seen:
+                    seen.add(c)
+                    todo.append(c)
+        best = nx.shortest_path_length(G, tree.start, "goal", weight="weight")
+        assert res.status == "solved" and res.bound == 1.0
+        assert res.cost == pytest.approx(best, abs=1e-9), (contact, res.cost, best)
+
+
+def test_same_seed_same_answer_and_clear_errors(stacked):
+    ds, gts, models = stacked
+    corr = _drawn(ds, gts, models, seed=3)
+    objs = [models[g.obj_id] for g in gts]
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=2, ransac_trials=100, seed=7)
+    a = estimate(ds.observation(1, 0), objs, cfg, correspondences=corr, camera_from_table=ds.table(1, 0))
+    b = estimate(ds.observation(1, 0), objs, cfg, correspondences=corr, camera_from_table=ds.table(1, 0))
+    assert [o.model for o in a.objects] == [o.model for o in b.objects]
+    assert all(np.array_equal(x.pose, y.pose) for x, y in zip(a.objects, b.objects)) and a.cost == b.cost
+    given = {corr[0].model: np.array([gts[0].pose])}  # a learner's candidate: the truth itself, no matches
+    c = estimate(ds.observation(1, 0), objs, cfg, candidates=given, correspondences=corr[1:], camera_from_table=ds.table(1, 0))
+    assert _errors(gts, models, c)[corr[0].model] < 0.01
+    with pytest.raises(InputError, match="correspondences"):
+        estimate(ds.observation(1, 0), objs, EstimatorConfig(), correspondences=corr)
+    with pytest.raises(InputError, match="correspondences.model"):
+        bad = drawn_from_truth("nope", np.zeros((5, 3)) + np.arange(5)[:, None] * 0.01, np.eye(4), 10, 0.5, np.random.default_rng(0))
+        estimate(ds.observation(1, 0), objs, cfg, correspondences=[bad], camera_from_table=ds.table(1, 0))
+    with pytest.raises(InputError, match="candidates"):
+        estimate(ds.observation(1, 0), objs, cfg, candidates={"nope": np.eye(4)[None]}, camera_from_table=ds.table(1, 0))
+    with pytest.raises(InputError, match="ransac_batch"):
+        EstimatorConfig(method="ransac-tree", ransac_batch=0).validate()
