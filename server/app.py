@@ -316,7 +316,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 state["running"] -= 1
             slots.release()
 
-    def _estimate(f: dict, objects: list[str], cfg, queue: bool = True, on_incumbent=None) -> dict:
+    def _estimate(f: dict, objects: list[str], cfg, queue: bool = True, on_incumbent=None, ransac=None) -> dict:
         from perch_jax import estimate as run
 
         objs = [models.get(m) for m in objects]
@@ -329,8 +329,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 up=f["up"],
                 scorer=new_scorer(),
                 on_incumbent=on_incumbent,
+                **(ransac or {}),
             )
         return _finite(res.to_dict())
+
+    def _ransac_inputs(req: S.EstimateRequest, f: dict) -> dict:
+        """The request's correspondences and candidates, checked (InputError naming the field)."""
+        from perch_jax.estimation.correspondences import from_json, read_candidates
+
+        out = {}
+        if req.correspondences:
+            items = [c.model_dump(exclude_none=True) for c in req.correspondences]
+            obs = f["observation"]
+            out["correspondences"] = from_json(items, obs.depth, obs.camera)
+        if req.candidates:
+            out["candidates"] = read_candidates(req.candidates)
+        return out
 
     @app.post("/v1/estimate", response_model=S.EstimateResponse)
     def estimate(req: S.EstimateRequest) -> dict:
@@ -338,7 +352,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise InputError("frame", "give exactly one of frame and scene_id")
         cfg = _config(req.config)
         f = frames.from_request(req.frame, settings.max_image_pixels) if req.frame is not None else scenes.get(req.scene_id)
-        return _estimate(f, req.objects, cfg)
+        return _estimate(f, req.objects, cfg, ransac=_ransac_inputs(req, f))
 
     # -- jobs ------------------------------------------------------------------------------
 

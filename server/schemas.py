@@ -122,7 +122,7 @@ class EstimatorOptions(BaseModel):
     """Any field of ``perch_jax.EstimatorConfig``; unset fields keep the library's defaults."""
 
     model_config = ConfigDict(extra="forbid")
-    method: Literal["perch", "cperch", "d2p", "greedy", "bficp"] | None = None
+    method: Literal["perch", "cperch", "d2p", "greedy", "bficp", "ransac-tree", "ransac-greedy"] | None = None
     w: float | None = None
     grid_step: float | None = None
     yaw_step_deg: float | None = None
@@ -155,6 +155,25 @@ class EstimatorOptions(BaseModel):
     cull_width: int | Literal["auto"] | None = None
     stack_on_tops: bool | None = None
     polish: bool | None = None
+    ransac_batch: int | None = None
+    ransac_trials: int | None = None
+    ransac_inlier_distance: float | None = None
+    ransac_episodes: int | None = None
+    w_decrement: float | None = None
+    contact: bool | None = None
+    seed: int | None = None
+
+
+class CorrespondencesIn(BaseModel):
+    """Model-to-scene matches of one model for ransac-tree: ``model_points`` (model frame, m)
+    matched to ``scene_points`` (camera frame, m) or to ``pixels`` ((column, row) keypoints of
+    the frame, lifted by its depth)."""
+
+    model_config = ConfigDict(extra="forbid")
+    model: str
+    model_points: list[list[float]] = Field(min_length=3, max_length=100_000)
+    scene_points: list[list[float]] | None = Field(default=None, max_length=100_000)
+    pixels: list[list[float]] | None = Field(default=None, max_length=100_000)
 
 
 class EstimateRequest(BaseModel):
@@ -166,6 +185,12 @@ class EstimateRequest(BaseModel):
     scene_id: str | None = None
     objects: list[str] = Field(min_length=1, max_length=64)
     config: EstimatorOptions = Field(default_factory=EstimatorOptions)
+    correspondences: list[CorrespondencesIn] | None = Field(
+        default=None, max_length=64, description="method ransac-tree: matches per model (default: geometric matches)"
+    )
+    candidates: dict[str, list[list[list[float]]]] | None = Field(
+        default=None, description="method ransac-tree: {model id: [4x4 camera-from-model poses]} from any learner"
+    )
 
 
 class ObjectOut(BaseModel):

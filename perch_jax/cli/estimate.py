@@ -9,6 +9,7 @@ import numpy as np
 
 from perch_jax.cli.output import parse_floats, parse_ids, say
 from perch_jax.errors import InputError
+from perch_jax.estimation.config import METHODS
 
 
 def add_parser(sub) -> None:
@@ -23,6 +24,13 @@ def add_parser(sub) -> None:
         help="X,Y,Z: roughly where 'up' is in the camera frame, e.g. 0,-1,0 for image-up, --up=-X,.. when it starts with a minus (default: found from the frame)",
     )
     x.add_argument("--camera-from-table", help="JSON file: the 4x4 camera-from-table transform (m, +z up); skips table finding")
+    x.add_argument(
+        "--correspondences",
+        help="ransac-tree: JSON file, a list of {model (obj id or name), model_points, scene_points (camera frame, m) or pixels (column, row)}; default: geometric matches",
+    )
+    x.add_argument(
+        "--candidates", help="ransac-tree: JSON file, {model (obj id or name): [4x4 camera-from-model poses, m]} from any learner"
+    )
     add_search_options(x)
     x.add_argument("--out", required=True, help="results CSV (BOP format)")
     where = x.add_mutually_exclusive_group()
@@ -43,10 +51,12 @@ def add_search_options(x) -> None:
     x.add_argument(
         "--max-expansions", type=int, help="a budget of search expansions: reproducible on any machine when the time limit is not reached"
     )
-    x.add_argument("--method", default="cperch", choices=["perch", "cperch", "d2p", "greedy", "bficp"])
+    x.add_argument("--method", default="cperch", choices=list(METHODS))
     x.add_argument("--detections", help="JSON list of {label, box: [x0, y0, x1, y1], confidence} for d2p")
     x.add_argument("--grid-step", type=float, default=0.04, help="x-y discretisation in metres (default 0.04)")
     x.add_argument("--yaw-step", type=float, default=22.5, help="yaw discretisation in degrees (default 22.5)")
+    x.add_argument("--ransac-batch", type=int, default=10, help="ransac-tree: candidates added per object and episode (default 10)")
+    x.add_argument("--seed", type=int, default=0, help="ransac-tree: seed of the random draws (default 0)")
 
 
 def config_of(args):
@@ -56,7 +66,7 @@ def config_of(args):
     detections = _detections(args.detections) if args.detections else None
     cfg = EstimatorConfig(
         method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
-        detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step,
+        detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step, ransac_batch=args.ransac_batch, seed=args.seed,
     )  # fmt: skip
     if args.clutter is not None and args.method == "perch":
         cfg.method = "cperch"
@@ -96,6 +106,36 @@ def _camera_from_table(path: str) -> np.ndarray:
         raise InputError("camera_from_table", f"{p} is not valid JSON: {e}") from None
 
 
+def _json_file(path: str, field: str):
+    p = pathlib.Path(path)
+    if not p.exists():
+        raise InputError(field, f"no such file: {p}")
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(field, f"{p} is not valid JSON: {e}") from None
+
+
+def _ransac_inputs(args, ds) -> dict:
+    """The --correspondences and --candidates files, models named by BOP obj id or model name."""
+    from perch_jax.estimation.correspondences import from_json, read_candidates
+
+    def name(m):
+        return f"obj_{int(m):06d}" if isinstance(m, int) or str(m).isdigit() else str(m)
+
+    out = {}
+    if args.correspondences:
+        items = _json_file(args.correspondences, "correspondences")
+        if isinstance(items, list):
+            items = [dict(d, model=name(d["model"])) if isinstance(d, dict) and "model" in d else d for d in items]
+        obs = ds.observation(args.scene_id, args.im_id)
+        out["correspondences"] = from_json(items, obs.depth, obs.camera)
+    if args.candidates:
+        d = _json_file(args.candidates, "candidates")
+        out["candidates"] = read_candidates({name(k): v for k, v in d.items()} if isinstance(d, dict) else d)
+    return out
+
+
 def run(args) -> int:
     from perch_jax.data.bop import BopDataset, write_results
     from perch_jax.estimation.dataset import estimate_image
@@ -112,6 +152,14 @@ def run(args) -> int:
         table["camera_from_table"] = _camera_from_table(args.camera_from_table)
     if args.up:
         table["up"] = parse_floats(args.up, 3, "up")
+    if args.correspondences or args.candidates:
+        if cfg.method not in ("ransac-tree", "ransac-greedy"):
+            raise InputError("correspondences", "--correspondences and --candidates are for --method ransac-tree")
+        if args.server:
+            raise InputError(
+                "correspondences", "--correspondences and --candidates are read here: not with --server (send them in the request)"
+            )
+        table.update(_ransac_inputs(args, ds))
     if args.server:
         from perch_jax.cli.remote import estimate_remote
 

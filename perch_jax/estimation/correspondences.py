@@ -9,7 +9,11 @@ One type for every source: :class:`Correspondences` holds ``(N, 3)`` model-frame
   inlier ratio, so that what RANSAC achieves can be checked against the bound of Eq. 6.1
   (ransac.pac_bound).
 
-A geometric source that needs no training (local shape descriptors) is not written yet.
+- geometric, needing no training: :mod:`perch_jax.estimation.descriptors` (local shape
+  descriptors of each model matched to the scene's object points).
+
+:func:`from_json` reads a client's list of ``{model, model_points, scene_points | pixels}``
+(the CLI's ``--correspondences`` file, the service's ``correspondences``).
 """
 
 from __future__ import annotations
@@ -21,7 +25,9 @@ import numpy as np
 from perch_jax.errors import InputError
 from perch_jax.geometry.camera import Camera
 
-__all__ = ["Correspondences", "drawn_from_truth", "from_keypoints", "from_pairs"]
+__all__ = ["Correspondences", "drawn_from_truth", "from_json", "from_keypoints", "from_pairs", "read_candidates"]
+
+MAX_MATCHES = 100_000  # per model
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,6 +89,58 @@ def from_keypoints(model: str, model_points, pixels, depth: np.ndarray, camera: 
     x = (uv[ok, 0] - camera.cx) / camera.fx * z[ok]
     y = (uv[ok, 1] - camera.cy) / camera.fy * z[ok]
     return from_pairs(model, m[ok], np.stack([x, y, z[ok]], 1), source="keypoints")
+
+
+def from_json(
+    items, depth: np.ndarray | None = None, camera: Camera | None = None, field: str = "correspondences"
+) -> list[Correspondences]:
+    """A client's matches: a list of ``{"model": id, "model_points": [[x, y, z], ...], and
+    "scene_points": [[x, y, z], ...] (camera frame, m) or "pixels": [[column, row], ...]}``
+    (keypoints, lifted by ``depth`` (m) with ``camera``); one entry per model."""
+    if not isinstance(items, list) or not items:
+        raise InputError(field, "expected a non-empty list of {model, model_points, scene_points or pixels}")
+    out, seen = [], set()
+    for k, d in enumerate(items):
+        f = f"{field}[{k}]"
+        if not isinstance(d, dict) or "model" not in d or "model_points" not in d or (("scene_points" in d) == ("pixels" in d)):
+            raise InputError(f, "expected {model, model_points, and one of scene_points and pixels}")
+        model = str(d["model"])
+        if model in seen:
+            raise InputError(f"{f}.model", f"{model!r} is given twice: give one list of matches per model")
+        seen.add(model)
+        n = len(d["model_points"]) if isinstance(d["model_points"], list) else 0
+        if n > MAX_MATCHES:
+            raise InputError(f"{f}.model_points", f"{n} matches exceed the limit of {MAX_MATCHES} per model")
+        try:
+            if "pixels" in d:
+                if depth is None or camera is None:
+                    raise InputError(f"{f}.pixels", "keypoints need the frame's depth and camera")
+                out.append(from_keypoints(model, d["model_points"], d["pixels"], depth, camera))
+            else:
+                out.append(from_pairs(model, d["model_points"], d["scene_points"]))
+        except InputError as e:
+            raise InputError(f"{f}.{e.field}" if not e.field.startswith(field) else e.field, e.message) from None
+        except (TypeError, ValueError):
+            raise InputError(f, "points must be lists of numbers") from None
+    return out
+
+
+def read_candidates(d, field: str = "candidates") -> dict:
+    """{model: (N, 4, 4) camera-from-model poses} of a client's ``{model: [4x4, ...]}``."""
+    if not isinstance(d, dict) or not d:
+        raise InputError(field, "expected {model: [4x4 camera-from-model pose, ...]}")
+    out = {}
+    for model, poses in d.items():
+        try:
+            P = np.asarray(poses, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"{field}.{model}", "expected a list of 4x4 poses") from None
+        if P.ndim != 3 or P.shape[1:] != (4, 4) or len(P) == 0 or len(P) > MAX_MATCHES:
+            raise InputError(f"{field}.{model}", f"expected 1 to {MAX_MATCHES} 4x4 poses, got shape {P.shape}")
+        if not np.all(np.isfinite(P)):
+            raise InputError(f"{field}.{model}", "poses contain NaN or infinity")
+        out[str(model)] = P
+    return out
 
 
 def drawn_from_truth(

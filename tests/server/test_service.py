@@ -263,3 +263,55 @@ def test_remote_scorer_runs_the_search_here_and_the_scoring_there(server, bop):
     for a, b in zip(remote.objects, local.objects):
         np.testing.assert_allclose(a.pose, b.pose, atol=1e-12)
     np.testing.assert_array_equal(remote.depth, local.depth)
+
+
+def test_ransac_tree_over_http_and_the_cli_take_given_correspondences(server, bop, uploaded, tmp_path):
+    """``method: ransac-tree`` with matches in the request gives, over HTTP, the very poses of the
+    same call in process (same seed, no time limit reached); ``perch-jax estimate --method
+    ransac-tree --correspondences FILE`` writes a result row per object; a match for a model
+    not in the request is a 422 naming the field."""
+    import json
+
+    from perch_jax import EstimatorConfig, estimate
+    from perch_jax.cli.main import main
+    from perch_jax.estimation.correspondences import drawn_from_truth
+    from perch_jax.geometry.volume import sample_surface
+
+    gts = bop.ground_truth(1, 0)
+    obs = bop.observation(1, 0)
+    cloud = obs.camera.backproject(obs.depth)[obs.depth > 0]
+    rng = np.random.default_rng(0)
+    local = {g.obj_id: _local_model(bop, g.obj_id, uploaded[g.obj_id]) for g in gts}
+    corr = [
+        drawn_from_truth(
+            local[g.obj_id].name,
+            sample_surface(local[g.obj_id].mesh, 300, np.random.default_rng(1))[0],
+            g.pose,
+            40,
+            0.6,
+            rng,
+            scene_points=cloud,
+        )
+        for g in gts
+    ]
+    wire = [{"model": c.model, "model_points": c.model_points.tolist(), "scene_points": c.scene_points.tolist()} for c in corr]
+    opts = {"method": "ransac-tree", "time_limit": 300, "ransac_episodes": 2, "ransac_trials": 100}
+    body = {"frame": _frame(bop), "objects": [uploaded[g.obj_id]["id"] for g in gts], "config": opts, "correspondences": wire}
+    with httpx.Client(base_url=server, timeout=600) as c:
+        r = c.post("/v1/estimate", json=body)
+        assert r.status_code == 200, r.text
+        got = r.json()
+        bad = dict(body, correspondences=[dict(wire[0], model="m-0000000000000000")])
+        e = c.post("/v1/estimate", json=bad)
+        assert e.status_code == 422 and e.json()["field"].startswith("correspondences"), e.text
+    mine = estimate(obs, [local[g.obj_id] for g in gts], EstimatorConfig(**opts), correspondences=corr)
+    assert got["method"] == "ransac-tree" and len(got["objects"]) == len(mine.objects) == len(gts)
+    for a, b in zip(got["objects"], mine.objects):
+        assert a["model"] == b.model and np.allclose(a["pose"], b.pose, atol=1e-6)
+    assert got["stats"]["pac"]["bound"] == pytest.approx(mine.stats["pac"]["bound"])
+    f = tmp_path / "corr.json"
+    f.write_text(json.dumps([dict(w, model=g.obj_id) for w, g in zip(wire, gts)]))
+    out = tmp_path / "rt.csv"
+    args = ["estimate", "--bop", str(bop.root), "--scene-id", "1", "--im-id", "0", "--method", "ransac-tree", "--correspondences", str(f)]
+    assert main([*args, "--time-limit", "300", "--out", str(out)]) == 0
+    assert len(out.read_text().strip().splitlines()) == 1 + len(gts)
