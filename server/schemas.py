@@ -162,6 +162,7 @@ class EstimatorOptions(BaseModel):
     w_decrement: float | None = None
     contact: bool | None = None
     seed: int | None = None
+    geometric: Literal["ppf", "fpfh"] | None = None
 
 
 class CorrespondencesIn(BaseModel):

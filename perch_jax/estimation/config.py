@@ -99,11 +99,12 @@ class EstimatorConfig:
     correspondences instead of the grid (grid, ICP and resting-pose settings unused).
     ransac_batch: candidates added per object and episode (the thesis's l); ransac_trials:
     triplets drawn per batch; ransac_inlier_distance: a match agrees with a pose within this (m);
-    ransac_episodes: the most episodes (None: until the time limit or until RANSAC gives no new
-    candidate; with no limit at all, 3 per object); w_decrement: w falls by this per episode
+    ransac_episodes: the most episodes (None: until the time limit, or until two rounds in which
+    RANSAC gave no new candidate for any object; with no limit at all, 3 per object); w_decrement: w falls by this per episode
     (at least 1); contact: the thesis's DAG variant (a new object may hide placed ones), else
     the monotone tree; seed: the random draws (a run with the same seed, and no time limit
-    reached, is reproducible).
+    reached, is reproducible); geometric: the correspondence source when none are given,
+    "ppf" (point pair features voted per scene point) or "fpfh" (descriptors.py).
     """
 
     method: str = "cperch"
@@ -146,6 +147,7 @@ class EstimatorConfig:
     w_decrement: float = 0.5
     contact: bool = True
     seed: int = 0
+    geometric: str = "ppf"
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -182,6 +184,8 @@ class EstimatorConfig:
             raise InputError("ransac_inlier_distance", f"must be between 0.5 mm and 20 cm (in metres), got {self.ransac_inlier_distance}")
         if self.ransac_episodes is not None and not (isinstance(self.ransac_episodes, int) and self.ransac_episodes >= 1):
             raise InputError("ransac_episodes", f"must be a whole number >= 1 or None, got {self.ransac_episodes!r}")
+        if self.geometric not in ("ppf", "fpfh"):
+            raise InputError("geometric", f"must be 'ppf' or 'fpfh', got {self.geometric!r}")
         if not self.w_decrement >= 0:
             raise InputError("w_decrement", f"must be >= 0, got {self.w_decrement}")
         if self.method == "d2p" and not self.detections:

@@ -334,7 +334,8 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
         pts = cam.backproject(depth)[depth > 0]
         if len(pts) < 3:
             raise InputError("depth", "no object points above the table to match models to")
-        return {name: descriptors.geometric(m, pts, rng=rng) for name, m in frame.unique.items()}
+        match = descriptors.ppf if cfg.geometric == "ppf" else descriptors.geometric
+        return {name: match(m, pts, rng=rng) for name, m in frame.unique.items()}
     items = correspondences.values() if isinstance(correspondences, dict) else correspondences
     out = {}
     for c in items:
@@ -463,7 +464,7 @@ def estimate_ransac_tree(
                 added = densify(model)
                 break
         stale = 0 if added else stale + 1
-        if stale >= len(order):  # RANSAC gives no new candidate for any object
+        if stale >= 2 * len(order):  # two rounds in which RANSAC gave no new candidate for any object
             break
         w = max(1.0, w - cfg.w_decrement)
     if best is None:  # no complete scene in time: the greedy one
