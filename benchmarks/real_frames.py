@@ -62,15 +62,15 @@ def alone_cost(tree, name, pose):
     return float(tree.edge_costs(k, None)[0]), {kk: int(v[0]) for kk, v in k.items()}
 
 
-def diagnose_frame(ds, s, i, cfg, say):
+def diagnose_frame(ds, s, i, cfg, say, diagnose=True):
     gts = ds.ground_truth(s, i)
     ids = [g.obj_id for g in gts]
     t0 = time.perf_counter()
     res, ests, dt = estimate_image(ds, s, i, ids, cfg, progress=say)
     vis = visible_fractions(ds, s, i, gts)
-    # the set-up again, to look at what reached the search
+    # the set-up again, to look at what reached the search (the grid methods' set-up)
     models = {oid: ds.load_model(oid) for oid in set(ids)}
-    tree = SceneTree(set_up(ds.observation(s, i), [models[o] for o in ids], cfg))
+    tree = None if not diagnose else SceneTree(set_up(ds.observation(s, i), [models[o] for o in ids], cfg))
     rows = []
     by_id = {e.obj_id: e for e in ests}
     for g, (vf, vmask) in zip(gts, vis):
@@ -81,6 +81,9 @@ def diagnose_frame(ds, s, i, cfg, say):
         adds = M.adds(pts, e.pose, g.pose) / diam if e is not None else None
         row = {"scene": s, "im": i, "obj_id": g.obj_id, "model": m.name, "visible": round(vf, 3), "found": adds is not None and adds < 0.1}
         row["adds_d"] = None if adds is None else round(adds, 3)
+        rows.append(row)
+        if tree is None:
+            continue
         kept = tree.problem.pre.objects
         row["points_kept"] = round(float((kept & vmask).sum() / max(vmask.sum(), 1)), 3)
         c = tree.cand.get(m.name)
@@ -98,7 +101,6 @@ def diagnose_frame(ds, s, i, cfg, say):
         row["cost_true"], row["terms_true"] = alone_cost(tree, m.name, g.pose)
         if e is not None:
             row["cost_answer"], row["terms_answer"] = alone_cost(tree, m.name, e.pose)
-        rows.append(row)
     frame = {
         "scene": s,
         "im": i,
@@ -117,6 +119,9 @@ def main() -> int:
     p.add_argument("--method", default="cperch")
     p.add_argument("--json")
     p.add_argument("--config", default="{}", help="JSON of EstimatorConfig fields, e.g. '{\"max_lift\": 0.015}'")
+    p.add_argument(
+        "--no-diagnosis", action="store_true", help="only estimate and measure (no second set-up); ransac methods never diagnose"
+    )
     p.add_argument("--datasets", help="only these subfolders of --real, comma-separated (e.g. lmo)")
     p.add_argument("--warmup", help="first estimate every image of this other BOP dataset (e.g. perch-jax synth's), untimed")
     a = p.parse_args()
@@ -136,7 +141,8 @@ def main() -> int:
             for i in ds.image_ids(s):
                 cfg = EstimatorConfig(**({"method": a.method, "time_limit": a.time_limit} | json.loads(a.config)))
                 try:
-                    frame, rows = diagnose_frame(ds, s, i, cfg, say)
+                    diagnose = not a.no_diagnosis and not cfg.method.startswith("ransac")
+                    frame, rows = diagnose_frame(ds, s, i, cfg, say, diagnose)
                 except Exception as e:
                     frame, rows = {"scene": s, "im": i, "error": f"{type(e).__name__}: {e}"}, []
                 frame["dataset"] = sub.name

@@ -47,6 +47,7 @@ from perch_jax.search import Limits, Successors, improved_mha_star
 __all__ = ["CandidateSource", "RansacTree", "estimate_ransac_tree", "pac_of", "rotation_angle"]
 
 NOT_FOUND = -1
+MAX_PPF_REFERENCES = 2000  # per model and frame (see _correspondences_of)
 
 
 def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
@@ -334,8 +335,16 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
         pts = cam.backproject(depth)[depth > 0]
         if len(pts) < 3:
             raise InputError("depth", "no object points above the table to match models to")
-        match = descriptors.ppf if cfg.geometric == "ppf" else descriptors.geometric
-        return {name: match(m, pts, rng=rng) for name, m in frame.unique.items()}
+        if cfg.geometric == "fpfh":
+            return {name: descriptors.geometric(m, pts, rng=rng) for name, m in frame.unique.items()}
+        out = {}
+        for name, m in frame.unique.items():
+            # a large workspace: every k-th scene voxel a reference, at most MAX_PPF_REFERENCES
+            # (the votes and the pose clustering grow with the references, the latter squared)
+            n = len(descriptors.voxel_down(pts, descriptors.PPF_VOXEL * m.diameter))
+            step = max(5, math.ceil(n / MAX_PPF_REFERENCES))
+            out[name] = descriptors.ppf(m, pts, ref_step=step, rng=rng)
+        return out
     items = correspondences.values() if isinstance(correspondences, dict) else correspondences
     out = {}
     for c in items:
