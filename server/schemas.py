@@ -163,6 +163,7 @@ class EstimatorOptions(BaseModel):
     contact: bool | None = None
     seed: int | None = None
     geometric: Literal["ppf", "fpfh"] | None = None
+    geometric_poses: bool | None = None
 
 
 class CorrespondencesIn(BaseModel):

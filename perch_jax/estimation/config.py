@@ -104,7 +104,10 @@ class EstimatorConfig:
     (at least 1); contact: the thesis's DAG variant (a new object may hide placed ones), else
     the monotone tree; seed: the random draws (a run with the same seed, and no time limit
     reached, is reproducible); geometric: the correspondence source when none are given,
-    "ppf" (point pair features voted per scene point) or "fpfh" (descriptors.py).
+    "ppf" (point pair features voted per scene point) or "fpfh" (descriptors.py);
+    geometric_poses (off): with "ppf", the votes' best distinct clustered poses also become candidates
+    of each object's first episode (``ransac_batch`` of the ``4 x ransac_batch`` best, by the depth
+    fitness), as a learner's candidates would (they are not counted by the PAC bound).
     """
 
     method: str = "cperch"
@@ -148,6 +151,7 @@ class EstimatorConfig:
     contact: bool = True
     seed: int = 0
     geometric: str = "ppf"
+    geometric_poses: bool = False
 
     def validate(self) -> None:
         if self.method not in METHODS:

@@ -739,3 +739,29 @@ def ppf(
         raise InputError("scene_points", f"only {len(mp)} scene references got votes; need at least 3")
     k = int(max_matches)
     return Correspondences(model.name, mp[:k].astype(np.float64), sp[:k].astype(np.float64), None, "ppf")
+
+
+def ppf_with_poses(model, scene_points, *, max_matches: int = 100, **kw):
+    """:func:`ppf`'s matches and :func:`ppf_poses`' poses of one voting pass (the same keywords).
+
+    Returns (Correspondences, (R, 4, 4) float64 poses, (R,) float64 scores), best first; the
+    matches are the first ``max_matches`` references', the poses their clusters' means."""
+    if max_matches < 3:
+        raise InputError("max_matches", f"must be at least 3, got {max_matches}")
+    args = {"voxel": None, "ref_step": 5, "angle_bins": 30, "rng": None, "normal_k": 16, "partner_step": 4, "cluster": (0.05, 20.0)} | kw
+    T, mp, sp, _, score = _ppf_ranked(
+        model,
+        scene_points,
+        args["voxel"],
+        args["ref_step"],
+        args["angle_bins"],
+        args["rng"],
+        args["normal_k"],
+        args["partner_step"],
+        args["cluster"],
+        True,
+    )
+    if len(mp) < 3:
+        raise InputError("scene_points", f"only {len(mp)} scene references got votes; need at least 3")
+    k = int(max_matches)
+    return Correspondences(model.name, mp[:k].astype(np.float64), sp[:k].astype(np.float64), None, "ppf"), T, score

@@ -325,8 +325,9 @@ def objects_of(tree: RansacTree, frame: Frame, gids) -> list[ObjectEstimate]:
     return out
 
 
-def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng) -> dict:
-    """model -> Correspondences: the given ones (a dict or a list), else the geometric source."""
+def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng) -> tuple[dict, dict]:
+    """({model: Correspondences}, {model: (R, 4, 4) PPF poses, best first}): the given matches
+    (a dict or a list; no poses), else the geometric source's."""
     if correspondences is None:
         from perch_jax.estimation import descriptors
 
@@ -336,15 +337,15 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
         if len(pts) < 3:
             raise InputError("depth", "no object points above the table to match models to")
         if cfg.geometric == "fpfh":
-            return {name: descriptors.geometric(m, pts, rng=rng) for name, m in frame.unique.items()}
-        out = {}
+            return {name: descriptors.geometric(m, pts, rng=rng) for name, m in frame.unique.items()}, {}
+        out, poses = {}, {}
         for name, m in frame.unique.items():
             # a large workspace: every k-th scene voxel a reference, at most MAX_PPF_REFERENCES
             # (the votes and the pose clustering grow with the references, the latter squared)
             n = len(descriptors.voxel_down(pts, descriptors.PPF_VOXEL * m.diameter))
             step = max(5, math.ceil(n / MAX_PPF_REFERENCES))
-            out[name] = descriptors.ppf(m, pts, ref_step=step, rng=rng)
-        return out
+            out[name], poses[name], _ = descriptors.ppf_with_poses(m, pts, ref_step=step, rng=rng)
+        return out, poses
     items = correspondences.values() if isinstance(correspondences, dict) else correspondences
     out = {}
     for c in items:
@@ -353,7 +354,7 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
         if c.model not in frame.unique:
             raise InputError("correspondences.model", f"unknown model {c.model!r}")
         out[c.model] = c
-    return out
+    return out, {}
 
 
 def estimate_ransac_tree(
@@ -386,7 +387,7 @@ def estimate_ransac_tree(
     say, t0 = frame.say, frame.t0
     deadline = None if cfg.time_limit is None else t0 + cfg.time_limit
     rng = np.random.default_rng(cfg.seed)
-    corr = _correspondences_of(frame, correspondences, cfg, rng)
+    corr, voted = _correspondences_of(frame, correspondences, cfg, rng)
     counts = Counter(m.name for m in frame.models)
     width = cfg.search_width
     cam = frame.pre.observation.camera
@@ -421,6 +422,17 @@ def estimate_ransac_tree(
 
     for model in counts:
         densify(model)
+        if cfg.geometric_poses and model in voted:
+            # the votes' best distinct poses, a learner's candidates (not counted by Eq. 6.1)
+            src, fresh = sources[model], []
+            for p in voted[model][: 40 * cfg.ransac_batch]:
+                if src._is_new(p, fresh):
+                    fresh.append(p)
+                    if len(fresh) >= 4 * cfg.ransac_batch:
+                        break
+            cs = tree.add(model, np.array(fresh).reshape(-1, 4, 4), "ppf", keep=cfg.ransac_batch)
+            if cs is not None:
+                src.keep(cs.poses)
     setup_seconds = time.perf_counter() - t0
     say(f"RANSAC-Tree: {sum(tree.n_candidates(m) for m in counts)} candidates of {len(counts)} models [{setup_seconds:.1f} s]")
 
