@@ -162,17 +162,16 @@ def test_same_seed_same_answer_and_clear_errors(stacked):
 
 def test_without_correspondences_the_geometric_matches_are_used(stacked):
     """No correspondences given: each model is matched to the frame's object points by point pair
-    features (cfg.geometric "ppf") or FPFH; the run completes, reports its matches and their
-    estimated inlier ratios (flagged as estimated), and finds at least one object within 0.1 d."""
+    features (cfg.geometric "ppf"; FPFH's matches are checked against Open3D in
+    test_descriptors); the run completes, reports its matches and their estimated inlier ratios
+    (flagged as estimated), and finds at least one object within 0.1 d."""
     ds, gts, models = stacked
     objs = [models[g.obj_id] for g in gts]
-    for source in ("ppf", "fpfh"):
-        cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=2, geometric=source)
-        res = estimate(ds.observation(1, 0), objs, cfg, camera_from_table=ds.table(1, 0))
-        st = res.stats
-        assert set(st["matches"]) == {m.name for m in objs} and all(3 <= n <= 300 for n in st["matches"].values())
-        assert st["pac"]["estimated"] is True and all(0 <= r <= 1 for r in st["pac"]["inlier_ratios"].values())
-        if source == "ppf":
-            assert min(_errors(gts, models, res).values()) < 0.1
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=2)
+    res = estimate(ds.observation(1, 0), objs, cfg, camera_from_table=ds.table(1, 0))
+    st = res.stats
+    assert set(st["matches"]) == {m.name for m in objs} and all(3 <= n <= 100 for n in st["matches"].values())
+    assert st["pac"]["estimated"] is True and all(0 <= r <= 1 for r in st["pac"]["inlier_ratios"].values())
+    assert min(_errors(gts, models, res).values()) < 0.1
     with pytest.raises(InputError, match="geometric"):
         EstimatorConfig(method="ransac-tree", geometric="sift").validate()
