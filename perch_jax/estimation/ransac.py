@@ -16,12 +16,15 @@ search's answer is that scene only if the search is exact and the cost prefers t
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from perch_jax.errors import InputError
+from perch_jax.estimation.config import EstimatorConfig
 from perch_jax.estimation.correspondences import Correspondences
 
-__all__ = ["kabsch", "pac_bound", "ransac_candidates"]
+__all__ = ["CandidateSource", "kabsch", "pac_bound", "ransac_candidates", "rotation_angle"]
 
 
 def kabsch(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -78,3 +81,86 @@ def pac_bound(inlier_ratios, candidates, n_matches=None) -> float:
     n = [None] * len(r) if n_matches is None else np.broadcast_to(np.asarray(n_matches), r.shape)
     q = np.array([triplet_inlier_probability(ri, ni) for ri, ni in zip(r, n)])
     return float(max(0.0, 1.0 - np.sum((1.0 - q) ** t)))
+
+
+def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    """(N,) angles (rad) between rotations Ra (N, 3, 3) and Rb (3, 3) or (N, 3, 3)."""
+    tr = np.einsum("nij,nij->n", Ra, np.broadcast_to(Rb, Ra.shape))
+    return np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0))
+
+
+class CandidateSource:
+    """RANSAC pose candidates of one model from its correspondences (Alg. 5), batch by batch.
+
+    ``trials`` counts every triplet drawn (the t of Eq. 6.1); ``best_consensus`` the largest
+    consensus set seen, whose share of the matches is the inlier-ratio estimate when the matches'
+    inlier ratio is unknown.
+    """
+
+    def __init__(self, corr: Correspondences, cfg: EstimatorConfig, rng: np.random.Generator, scale: float):
+        if len(corr) < 3:
+            raise InputError("correspondences", f"{corr.model}: RANSAC needs at least 3 matches, got {len(corr)}")
+        self.corr, self.cfg, self.rng = corr, cfg, rng
+        self.tau = cfg.ransac_inlier_distance
+        self.dedupe = (0.1 * scale, math.radians(10.0))  # translation (m), rotation: one candidate per pose
+        self.trials = 0
+        self.best_consensus = 0
+        self.kept = np.zeros((0, 4, 4))
+
+    @property
+    def inlier_ratio(self) -> float:
+        r = self.corr.inlier_ratio
+        return r if r is not None else self.best_consensus / len(self.corr)
+
+    def propose(self, want: int) -> np.ndarray:
+        """(M, 4, 4) camera-from-model poses, at most ``want``, distinct from each other and from
+        the poses kept before (:meth:`keep`), best consensus first."""
+        c, T = self.corr, self.cfg.ransac_trials
+        M, S = c.model_points, c.scene_points
+        n = len(c)
+        idx = np.argsort(self.rng.random((T, n)), axis=1)[:, :3]
+        self.trials += T
+        dm = np.linalg.norm(M[idx] - M[idx[:, [1, 2, 0]]], axis=2)
+        ds = np.linalg.norm(S[idx] - S[idx[:, [1, 2, 0]]], axis=2)
+        rigid = np.all(np.abs(dm - ds) <= self.tau, axis=1)
+        rigid &= np.min(dm, axis=1) > self.tau  # nearly coincident points fix no rotation
+        if not rigid.any():
+            return np.zeros((0, 4, 4))
+        P = kabsch(M[idx[rigid]], S[idx[rigid]])
+        P, support = self._refit(P)
+        self.best_consensus = max(self.best_consensus, int(support.max()))
+        order = np.argsort(-support, kind="stable")
+        out: list[np.ndarray] = []
+        for j in order:
+            if support[j] < 3:
+                break
+            if self._is_new(P[j], out):
+                out.append(P[j])
+                if len(out) >= want:
+                    break
+        return np.array(out).reshape(-1, 4, 4)
+
+    def _refit(self, P: np.ndarray):
+        """Each pose refitted (Kabsch) on its consensus set; (poses, consensus sizes)."""
+        M, S = self.corr.model_points, self.corr.scene_points
+        for _ in range(2):
+            X = np.einsum("bij,nj->bni", P[:, :3, :3], M) + P[:, None, :3, 3]
+            inl = np.linalg.norm(X - S[None], axis=2) <= self.tau
+            k = inl.sum(1)
+            for b in np.flatnonzero(k >= 3):
+                P[b] = kabsch(M[inl[b]][None], S[inl[b]][None])[0]
+        X = np.einsum("bij,nj->bni", P[:, :3, :3], M) + P[:, None, :3, 3]
+        return P, (np.linalg.norm(X - S[None], axis=2) <= self.tau).sum(1)
+
+    def _is_new(self, pose: np.ndarray, batch: list) -> bool:
+        dt, dr = self.dedupe
+        for group in (self.kept, np.array(batch).reshape(-1, 4, 4)):
+            if len(group) == 0:
+                continue
+            near = np.linalg.norm(group[:, :3, 3] - pose[:3, 3], axis=1) < dt
+            if near.any() and np.any(rotation_angle(group[near][:, :3, :3], pose[:3, :3]) < dr):
+                return False
+        return True
+
+    def keep(self, poses: np.ndarray) -> None:
+        self.kept = np.concatenate([self.kept, np.asarray(poses).reshape(-1, 4, 4)])

@@ -4,7 +4,7 @@ The tree is PERCH's Monotone Scene Generation Tree, but its object poses are not
 RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimation.correspondences`),
 ``cfg.ransac_batch`` more per episode, and any candidate poses a learner gives.
 
-- **Candidates** (:class:`CandidateSource`, Alg. 5). Each batch draws ``cfg.ransac_trials``
+- **Candidates** (:class:`~perch_jax.estimation.ransac.CandidateSource`, Alg. 5). Each batch draws ``cfg.ransac_trials``
   triplets of distinct matches, drops those whose three pairwise distances differ between model
   and scene by more than ``cfg.ransac_inlier_distance`` (no triplet of inliers does, up to twice
   the matches' noise), fits each by Kabsch, refits it on its consensus set (matches within
@@ -38,99 +38,16 @@ from perch_jax.errors import InputError
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
 from perch_jax.estimation.problem import Frame, auto_search_width, prepare
-from perch_jax.estimation.ransac import kabsch, pac_bound
+from perch_jax.estimation.ransac import CandidateSource, pac_bound, rotation_angle
 from perch_jax.estimation.tree import State
 from perch_jax.scene.observation import Observation, scoring_factor
 from perch_jax.scoring.scorer import Placement, Scorer, edge_cost
 from perch_jax.search import Limits, Successors, improved_mha_star
 
-__all__ = ["CandidateSource", "RansacTree", "estimate_ransac_tree", "pac_of", "rotation_angle"]
+__all__ = ["CandidateSource", "RansacTree", "estimate_ransac_tree", "pac_of", "rotation_angle"]  # the first and last from ransac
 
 NOT_FOUND = -1
 MAX_PPF_REFERENCES = 2000  # per model and frame (see _correspondences_of)
-
-
-def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    """(N,) angles (rad) between rotations Ra (N, 3, 3) and Rb (3, 3) or (N, 3, 3)."""
-    tr = np.einsum("nij,nij->n", Ra, np.broadcast_to(Rb, Ra.shape))
-    return np.arccos(np.clip((tr - 1) / 2, -1.0, 1.0))
-
-
-class CandidateSource:
-    """RANSAC pose candidates of one model from its correspondences (Alg. 5), batch by batch.
-
-    ``trials`` counts every triplet drawn (the t of Eq. 6.1); ``best_consensus`` the largest
-    consensus set seen, whose share of the matches is the inlier-ratio estimate when the matches'
-    inlier ratio is unknown.
-    """
-
-    def __init__(self, corr: Correspondences, cfg: EstimatorConfig, rng: np.random.Generator, scale: float):
-        if len(corr) < 3:
-            raise InputError("correspondences", f"{corr.model}: RANSAC needs at least 3 matches, got {len(corr)}")
-        self.corr, self.cfg, self.rng = corr, cfg, rng
-        self.tau = cfg.ransac_inlier_distance
-        self.dedupe = (0.1 * scale, math.radians(10.0))  # translation (m), rotation: one candidate per pose
-        self.trials = 0
-        self.best_consensus = 0
-        self.kept = np.zeros((0, 4, 4))
-
-    @property
-    def inlier_ratio(self) -> float:
-        r = self.corr.inlier_ratio
-        return r if r is not None else self.best_consensus / len(self.corr)
-
-    def propose(self, want: int) -> np.ndarray:
-        """(M, 4, 4) camera-from-model poses, at most ``want``, distinct from each other and from
-        the poses kept before (:meth:`keep`), best consensus first."""
-        c, T = self.corr, self.cfg.ransac_trials
-        M, S = c.model_points, c.scene_points
-        n = len(c)
-        idx = np.argsort(self.rng.random((T, n)), axis=1)[:, :3]
-        self.trials += T
-        dm = np.linalg.norm(M[idx] - M[idx[:, [1, 2, 0]]], axis=2)
-        ds = np.linalg.norm(S[idx] - S[idx[:, [1, 2, 0]]], axis=2)
-        rigid = np.all(np.abs(dm - ds) <= self.tau, axis=1)
-        rigid &= np.min(dm, axis=1) > self.tau  # nearly coincident points fix no rotation
-        if not rigid.any():
-            return np.zeros((0, 4, 4))
-        P = kabsch(M[idx[rigid]], S[idx[rigid]])
-        P, support = self._refit(P)
-        self.best_consensus = max(self.best_consensus, int(support.max()))
-        order = np.argsort(-support, kind="stable")
-        out: list[np.ndarray] = []
-        for j in order:
-            if support[j] < 3:
-                break
-            if self._is_new(P[j], out):
-                out.append(P[j])
-                if len(out) >= want:
-                    break
-        return np.array(out).reshape(-1, 4, 4)
-
-    def _refit(self, P: np.ndarray):
-        """Each pose refitted (Kabsch) on its consensus set; (poses, consensus sizes)."""
-        M, S = self.corr.model_points, self.corr.scene_points
-        for _ in range(2):
-            X = np.einsum("bij,nj->bni", P[:, :3, :3], M) + P[:, None, :3, 3]
-            inl = np.linalg.norm(X - S[None], axis=2) <= self.tau
-            k = inl.sum(1)
-            for b in np.flatnonzero(k >= 3):
-                P[b] = kabsch(M[inl[b]][None], S[inl[b]][None])[0]
-        X = np.einsum("bij,nj->bni", P[:, :3, :3], M) + P[:, None, :3, 3]
-        return P, (np.linalg.norm(X - S[None], axis=2) <= self.tau).sum(1)
-
-    def _is_new(self, pose: np.ndarray, batch: list) -> bool:
-        dt, dr = self.dedupe
-        for group in (self.kept, np.array(batch).reshape(-1, 4, 4)):
-            if len(group) == 0:
-                continue
-            near = np.linalg.norm(group[:, :3, 3] - pose[:3, 3], axis=1) < dt
-            if near.any() and np.any(rotation_angle(group[near][:, :3, :3], pose[:3, :3]) < dr):
-                return False
-        return True
-
-    def keep(self, poses: np.ndarray) -> None:
-        self.kept = np.concatenate([self.kept, np.asarray(poses).reshape(-1, 4, 4)])
 
 
 @dataclasses.dataclass
@@ -329,7 +246,7 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
     """({model: Correspondences}, {model: (R, 4, 4) PPF poses, best first}): the given matches
     (a dict or a list; no poses), else the geometric source's."""
     if correspondences is None:
-        from perch_jax.estimation import descriptors
+        from perch_jax.estimation import descriptors, ppf
 
         cam = frame.pre.observation.camera
         depth = frame.pre.observation.depth
@@ -342,9 +259,9 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
         for name, m in frame.unique.items():
             # a large workspace: every k-th scene voxel a reference, at most MAX_PPF_REFERENCES
             # (the votes and the pose clustering grow with the references, the latter squared)
-            n = len(descriptors.voxel_down(pts, descriptors.PPF_VOXEL * m.diameter))
+            n = len(descriptors.voxel_down(pts, ppf.PPF_VOXEL * m.diameter))
             step = max(5, math.ceil(n / MAX_PPF_REFERENCES))
-            out[name], poses[name], _ = descriptors.ppf_with_poses(m, pts, ref_step=step, rng=rng)
+            out[name], poses[name], _ = ppf.ppf_with_poses(m, pts, ref_step=step, rng=rng)
         return out, poses
     items = correspondences.values() if isinstance(correspondences, dict) else correspondences
     out = {}

@@ -42,7 +42,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from perch_jax.errors import InputError
-from perch_jax.estimation.descriptors import estimate_normals, fpfh, geometric, ppf, ppf_feature, ppf_model, ppf_poses, voxel_down
+from perch_jax.estimation.descriptors import estimate_normals, fpfh, geometric, voxel_down
+from perch_jax.estimation.ppf import ppf, ppf_feature, ppf_model, ppf_poses
 from perch_jax.estimation.ransac import ransac_candidates
 from perch_jax.geometry.models import _diameter, check_mesh, find_ycbv, read_mesh
 
@@ -330,7 +331,7 @@ def test_ppf_feature_of_a_pair_by_hand():
 def test_ppf_pose_of_a_pair_is_the_motion_that_moved_it():
     """T = T_s^-1 R_x(alpha_s - alpha_m) T_m recovers a rigid motion G from any pair (m_r, m_i)
     and its image (G m_r, G m_i), the normals moved with it: the alpha difference is invariant."""
-    from perch_jax.estimation.descriptors import _alpha, _ppf_pose, _to_x
+    from perch_jax.estimation.ppf import _alpha, _ppf_pose, _to_x
 
     rng = np.random.default_rng(2)
     n = rng.normal(size=(40, 3))
@@ -354,7 +355,7 @@ def test_ppf_pose_of_a_pair_is_the_motion_that_moved_it():
 
 def _brute_force_votes(mdl, s, sn, refs):
     """Per reference the peak of Drost's accumulator, by loops over the pairs: (R,) votes."""
-    from perch_jax.estimation.descriptors import _alpha_bins, _ppf_keys, _to_x
+    from perch_jax.estimation.ppf import _alpha_bins, _ppf_keys, _to_x
 
     M = len(mdl.points)
     i, j = np.nonzero(~np.eye(M, dtype=bool))
@@ -385,7 +386,7 @@ def _brute_force_votes(mdl, s, sn, refs):
 def test_ppf_votes_are_drosts_sparse_and_dense(heavy):
     """The vectorised voting (sparse lookups, and with heavy > 0 its keys of most pairs voted by
     a circular correlation along alpha) counts what loops over every pair count."""
-    from perch_jax.estimation.descriptors import PPFModel, _ppf_vote
+    from perch_jax.estimation.ppf import PPFModel, _ppf_vote
 
     rng = np.random.default_rng(4)
     mesh = trimesh.creation.box((0.06, 0.04, 0.03))
@@ -441,7 +442,7 @@ def test_ppf_matches_are_right_far_more_often_than_random(name):
 
 
 def test_ppf_caches_the_model_side_and_rejects_bad_input():
-    from perch_jax.estimation import descriptors as D
+    from perch_jax.estimation import ppf as D
 
     model = _two_boxes()
     m1 = ppf_model(model)
