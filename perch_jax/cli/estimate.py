@@ -83,30 +83,8 @@ def _mask(path: str) -> np.ndarray:
     return mask.any(-1) if mask.ndim == 3 else mask
 
 
-def _detections(path: str) -> list:
-    p = pathlib.Path(path)
-    if not p.exists():
-        raise InputError("detections", f"no such file: {p}")
-    try:
-        detections = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError("detections", f"{p} is not valid JSON: {e}") from None
-    if not isinstance(detections, list) or not all(isinstance(d, dict) and {"label", "box"} <= set(d) for d in detections):
-        raise InputError("detections", "expected a JSON list of {label, box: [x0, y0, x1, y1], confidence}")
-    return detections
-
-
-def _camera_from_table(path: str) -> np.ndarray:
-    p = pathlib.Path(path)
-    if not p.exists():
-        raise InputError("camera_from_table", f"no such file: {p}")
-    try:
-        return json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError("camera_from_table", f"{p} is not valid JSON: {e}") from None
-
-
 def _json_file(path: str, field: str):
+    """The JSON in file ``path``, or InputError naming ``field``."""
     p = pathlib.Path(path)
     if not p.exists():
         raise InputError(field, f"no such file: {p}")
@@ -114,6 +92,13 @@ def _json_file(path: str, field: str):
         return json.loads(p.read_text())
     except json.JSONDecodeError as e:
         raise InputError(field, f"{p} is not valid JSON: {e}") from None
+
+
+def _detections(path: str) -> list:
+    detections = _json_file(path, "detections")
+    if not isinstance(detections, list) or not all(isinstance(d, dict) and {"label", "box"} <= set(d) for d in detections):
+        raise InputError("detections", "expected a JSON list of {label, box: [x0, y0, x1, y1], confidence}")
+    return detections
 
 
 def _ransac_inputs(args, ds) -> dict:
@@ -149,7 +134,7 @@ def run(args) -> int:
     cfg = config_of(args)
     table = {}
     if args.camera_from_table:
-        table["camera_from_table"] = _camera_from_table(args.camera_from_table)
+        table["camera_from_table"] = _json_file(args.camera_from_table, "camera_from_table")
     if args.up:
         table["up"] = parse_floats(args.up, 3, "up")
     if args.correspondences or args.candidates:

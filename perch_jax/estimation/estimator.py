@@ -29,7 +29,7 @@ from perch_jax.errors import InputError
 from perch_jax.estimation import baselines, heuristics
 from perch_jax.estimation.config import RANSAC_METHODS, EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.keys import key_of
-from perch_jax.estimation.problem import set_up
+from perch_jax.estimation.problem import build, prepare
 from perch_jax.estimation.tree import SceneTree
 from perch_jax.scene.observation import Observation
 from perch_jax.scoring.scorer import Placement
@@ -172,19 +172,17 @@ def estimate(
     :func:`perch_jax.estimation.ransac_tree.estimate_ransac_tree`.
     """
     cfg = config or EstimatorConfig()
+    if cfg.method not in RANSAC_METHODS and (correspondences is not None or candidates is not None):
+        raise InputError("correspondences", f"correspondences and candidates are for method 'ransac-tree', not {cfg.method!r}")
+    t0 = time.perf_counter()
+    frame = prepare(
+        observation, objects, cfg, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress
+    )
     if cfg.method in RANSAC_METHODS:
         from perch_jax.estimation.ransac_tree import estimate_ransac_tree
 
-        return estimate_ransac_tree(
-            observation, objects, cfg, correspondences=correspondences, candidates=candidates, camera_from_table=camera_from_table,
-            up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress, on_incumbent=on_incumbent,
-        )  # fmt: skip
-    if correspondences is not None or candidates is not None:
-        raise InputError("correspondences", f"correspondences and candidates are for method 'ransac-tree', not {cfg.method!r}")
-    t0 = time.perf_counter()
-    problem = set_up(
-        observation, objects, cfg, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress
-    )
+        return estimate_ransac_tree(frame, cfg, correspondences=correspondences, candidates=candidates, on_incumbent=on_incumbent)
+    problem = build(frame, cfg)
     setup_seconds = time.perf_counter() - t0  # table, preprocessing, hypotheses (ICP, rendering, root cull)
     tree = SceneTree(problem)
     say = problem.say

@@ -409,35 +409,32 @@ def ppf(
     Returns: Correspondences(model.name, (K, 3) model points, (K, 3) scene points, None, "ppf"),
     3 <= K <= max_matches, best first. Raises: InputError("scene_points", ...) for malformed or
     non-finite points, fewer than 3 occupied voxels, or fewer than 3 references with votes."""
-    if max_matches < 3:
-        raise InputError("max_matches", f"must be at least 3, got {max_matches}")
-    _, mp, sp, _, _ = _ppf_ranked(model, scene_points, voxel, ref_step, angle_bins, rng, normal_k, partner_step, cluster)
-    if len(mp) < 3:
-        raise InputError("scene_points", f"only {len(mp)} scene references got votes; need at least 3")
-    k = int(max_matches)
-    return Correspondences(model.name, mp[:k].astype(np.float64), sp[:k].astype(np.float64), None, "ppf")
+    return ppf_with_poses(
+        model, scene_points, voxel=voxel, ref_step=ref_step, angle_bins=angle_bins, max_matches=max_matches, rng=rng,
+        normal_k=normal_k, partner_step=partner_step, cluster=cluster,
+    )[0]  # fmt: skip
 
 
-def ppf_with_poses(model, scene_points, *, max_matches: int = 100, **kw):
+def ppf_with_poses(
+    model,
+    scene_points,
+    *,
+    voxel: float | None = None,
+    ref_step: int = 5,
+    angle_bins: int = 30,
+    max_matches: int = 100,
+    rng: np.random.Generator | None = None,
+    normal_k: int = 16,
+    partner_step: int = 4,
+    cluster: tuple[float, float] | None = (0.05, 20.0),
+):
     """:func:`ppf`'s matches and :func:`ppf_poses`' poses of one voting pass (the same keywords).
 
     Returns (Correspondences, (R, 4, 4) float64 poses, (R,) float64 scores), best first; the
     matches are the first ``max_matches`` references', the poses their clusters' means."""
     if max_matches < 3:
         raise InputError("max_matches", f"must be at least 3, got {max_matches}")
-    args = {"voxel": None, "ref_step": 5, "angle_bins": 30, "rng": None, "normal_k": 16, "partner_step": 4, "cluster": (0.05, 20.0)} | kw
-    T, mp, sp, _, score = _ppf_ranked(
-        model,
-        scene_points,
-        args["voxel"],
-        args["ref_step"],
-        args["angle_bins"],
-        args["rng"],
-        args["normal_k"],
-        args["partner_step"],
-        args["cluster"],
-        True,
-    )
+    T, mp, sp, _, score = _ppf_ranked(model, scene_points, voxel, ref_step, angle_bins, rng, normal_k, partner_step, cluster, True)
     if len(mp) < 3:
         raise InputError("scene_points", f"only {len(mp)} scene references got votes; need at least 3")
     k = int(max_matches)

@@ -123,8 +123,8 @@ class Frame:
     """A validated frame on its table, registered as a scorer scene (what every method needs).
 
     models: the objects, replicates repeated; unique: name -> ObjectModel; pre: the preprocessed
-    frame (table removed); T_ct, T_tc: camera-from-table and its inverse; scorer and scene: the
-    scorer and the frame's scene at ``config.scoring_width``."""
+    frame (table removed); T_ct, T_tc: camera-from-table and its inverse; scorer: the scorer, the
+    models registered (each method registers the frame at the widths it scores at)."""
 
     say: object
     t0: float
@@ -134,7 +134,6 @@ class Frame:
     T_ct: np.ndarray
     T_tc: np.ndarray
     scorer: Scorer
-    scene: str
 
 
 def prepare(
@@ -150,7 +149,7 @@ def prepare(
     progress=None,
 ) -> Frame:
     """Validate, find the table (or take ``camera_from_table``), keep the points standing on it
-    and register them as a scene of the scorer."""
+    and register the models with the scorer."""
     config.validate()
     say = progress or (lambda s: None)
     t0 = time.perf_counter()
@@ -176,8 +175,7 @@ def prepare(
     scorer = scorer or Scorer()
     for m in unique.values():
         scorer.add_model(m)
-    scene = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.scoring_width)
-    return Frame(say, t0, models, unique, pre, T_ct, T_tc, scorer, scene)
+    return Frame(say, t0, models, unique, pre, T_ct, T_tc, scorer)
 
 
 def set_up(
@@ -197,12 +195,35 @@ def set_up(
     ``camera_from_table`` (4x4) gives the table instead of estimating it; ``up`` (a camera-frame
     direction) is the hint the table's normal is looked for around.
     """
-    f = prepare(
-        observation, objects, config, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress
+    return build(
+        prepare(
+            observation,
+            objects,
+            config,
+            camera_from_table=camera_from_table,
+            up=up,
+            mask=mask,
+            bounds=bounds,
+            scorer=scorer,
+            progress=progress,
+        ),
+        config,
     )
-    say, t0, models, unique, pre, T_ct, T_tc, scorer, scene = (
-        f.say, f.t0, f.models, f.unique, f.pre, f.T_ct, f.T_tc, f.scorer, f.scene,
-    )  # fmt: skip
+
+
+def build(frame: Frame, config: EstimatorConfig) -> Problem:
+    """The rest of :func:`set_up` on a prepared frame: register it, build the hypotheses."""
+    say, t0, models, unique, pre, T_ct, T_tc, scorer = (
+        frame.say,
+        frame.t0,
+        frame.models,
+        frame.unique,
+        frame.pre,
+        frame.T_ct,
+        frame.T_tc,
+        frame.scorer,
+    )
+    scene = scorer.add_scene(pre.observation, delta=config.delta, scoring_width=config.scoring_width)
     sc = scorer.scene(scene)
     cam = pre.observation.camera
     shapes = list(unique.values())

@@ -27,13 +27,19 @@ from perch_jax.estimation.correspondences import Correspondences
 __all__ = ["CandidateSource", "kabsch", "pac_bound", "ransac_candidates", "rotation_angle"]
 
 
-def kabsch(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """(B, 4, 4) rigid transforms T minimising sum |T p - q|^2 over each batch's point pairs.
+def kabsch(P: np.ndarray, Q: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """(B, 4, 4) rigid transforms T minimising sum w |T p - q|^2 over each batch's point pairs.
 
-    Args: P, Q (B, k, 3) corresponding points (k >= 3). Degenerate sets (collinear) give some
-    minimiser (the SVD's)."""
-    cp, cq = P.mean(1, keepdims=True), Q.mean(1, keepdims=True)
-    H = np.einsum("bki,bkj->bij", P - cp, Q - cq)
+    Args: P, Q (B, k, 3) corresponding points; ``weights`` (B, k) (0/1 picks a subset of each
+    batch's pairs; None: all weigh 1), at least 3 pairs of non-zero weight per batch. Degenerate
+    sets (collinear) give some minimiser (the SVD's)."""
+    if weights is None:
+        cp, cq = P.mean(1, keepdims=True), Q.mean(1, keepdims=True)
+        H = np.einsum("bki,bkj->bij", P - cp, Q - cq)
+    else:
+        w = weights / weights.sum(1, keepdims=True)
+        cp, cq = np.einsum("bk,bki->bi", w, P)[:, None], np.einsum("bk,bki->bi", w, Q)[:, None]
+        H = np.einsum("bk,bki,bkj->bij", w, P - cp, Q - cq)
     U, _, Vt = np.linalg.svd(H)
     V, Ut = Vt.transpose(0, 2, 1), U.transpose(0, 2, 1)
     D = np.tile(np.eye(3), (len(P), 1, 1))
@@ -134,7 +140,7 @@ class CandidateSource:
         for j in order:
             if support[j] < 3:
                 break
-            if self._is_new(P[j], out):
+            if self.is_new(P[j], out):
                 out.append(P[j])
                 if len(out) >= want:
                     break
@@ -146,13 +152,15 @@ class CandidateSource:
         for _ in range(2):
             X = np.einsum("bij,nj->bni", P[:, :3, :3], M) + P[:, None, :3, 3]
             inl = np.linalg.norm(X - S[None], axis=2) <= self.tau
-            k = inl.sum(1)
-            for b in np.flatnonzero(k >= 3):
-                P[b] = kabsch(M[inl[b]][None], S[inl[b]][None])[0]
+            b = np.flatnonzero(inl.sum(1) >= 3)
+            if len(b):
+                P[b] = kabsch(np.broadcast_to(M, (len(b), *M.shape)), np.broadcast_to(S, (len(b), *S.shape)), inl[b].astype(np.float64))
         X = np.einsum("bij,nj->bni", P[:, :3, :3], M) + P[:, None, :3, 3]
         return P, (np.linalg.norm(X - S[None], axis=2) <= self.tau).sum(1)
 
-    def _is_new(self, pose: np.ndarray, batch: list) -> bool:
+    def is_new(self, pose: np.ndarray, batch: list) -> bool:
+        """Whether ``pose`` (4, 4) is farther than the dedupe distances from every pose kept and
+        every one of ``batch`` (poses about to be kept)."""
         dt, dr = self.dedupe
         for group in (self.kept, np.array(batch).reshape(-1, 4, 4)):
             if len(group) == 0:

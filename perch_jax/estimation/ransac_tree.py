@@ -37,10 +37,9 @@ import numpy as np
 from perch_jax.errors import InputError
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
-from perch_jax.estimation.problem import Frame, auto_search_width, prepare
+from perch_jax.estimation.problem import Frame, auto_search_width
 from perch_jax.estimation.ransac import CandidateSource, pac_bound, rotation_angle
 from perch_jax.estimation.tree import State
-from perch_jax.scene.observation import Observation, scoring_factor
 from perch_jax.scoring.scorer import Placement, Scorer, edge_cost
 from perch_jax.search import Limits, Successors, improved_mha_star
 
@@ -73,7 +72,7 @@ class RansacTree:
         self.K = sum(counts.values())
         self.n_obs = n_observed
         self.sets: dict[str, list[CandidateSet]] = {m: [] for m in counts}
-        self.memo: dict = {}  # (parent key, model, batch) -> counts of that batch given the parent
+        self.memo: dict = {}  # (parent key, model, batch) -> (counts, costs, keep) of that batch given the parent
         self.explained: dict = {(): 0}  # state key -> observed points its placements explain (h_overlap)
         self.scored = 0
 
@@ -109,15 +108,21 @@ class RansacTree:
     def _cost(self, counts: dict) -> np.ndarray:
         return edge_cost(counts, alpha=self.cfg.alpha if self.cfg.clutter_mode else None, normalize=self.cfg.normalize)
 
-    def batch_counts(self, s: State, model: str, b: int) -> dict:
-        """Counts of batch b of ``model``'s candidates given the placements of ``s`` (memoised)."""
+    def batch(self, s: State, model: str, b: int) -> tuple[dict, np.ndarray, np.ndarray]:
+        """Batch b of ``model``'s candidates given the placements of ``s``: their counts, edge
+        costs and whether each may be a successor (memoised: a state expanded again in a later
+        episode costs nothing)."""
         key = (s.key, model, b)
         got = self.memo.get(key)
         if got is None:
-            parent = self.placements(s)
-            got = self.scorer.score_candidates(self.sets[model][b].cid, parent, clutter=self.cfg.clutter_mode).counts
+            cfg = self.cfg
+            k = self.scorer.score_candidates(self.sets[model][b].cid, self.placements(s), clutter=cfg.clutter_mode).counts
             self.scored += len(self.sets[model][b].poses)
-            self.memo[key] = got
+            cost = self._cost(k)
+            keep = cfg.shown(k) & (cost <= cfg.max_edge_cost)
+            if not cfg.contact:  # the monotone tree: a successor must not hide the scene before it
+                keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
+            got = self.memo[key] = (k, cost, keep)
         return got
 
     def placements(self, s: State) -> list[Placement]:
@@ -144,11 +149,7 @@ class RansacTree:
             if left <= 0:
                 continue
             for b in range(len(self.sets[model])):
-                k = self.batch_counts(s, model, b)
-                cost = self._cost(k)
-                keep = cfg.shown(k) & (cost <= cfg.max_edge_cost)
-                if not cfg.contact:  # the monotone tree: a successor must not hide the scene before it
-                    keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
+                k, cost, keep = self.batch(s, model, b)
                 for i in np.flatnonzero(keep).tolist():
                     ref = (model, b, i)
                     if ref in placed:
@@ -177,9 +178,8 @@ class RansacTree:
             if r[2] == NOT_FOUND:
                 out.append((r, {}, self.cfg.null_cost))
             else:
-                k = self.batch_counts(s, r[0], r[1])
-                t = {kk: int(v[r[2]]) for kk, v in k.items()}
-                out.append((r, t, float(self._cost({kk: v[r[2] : r[2] + 1] for kk, v in k.items()})[0])))
+                k, cost, _ = self.batch(s, r[0], r[1])
+                out.append((r, {kk: int(v[r[2]]) for kk, v in k.items()}, float(cost[r[2]])))
             prefix.append(r)
         return out
 
@@ -274,33 +274,17 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
     return out, {}
 
 
-def estimate_ransac_tree(
-    observation: Observation,
-    objects,
-    config: EstimatorConfig,
-    *,
-    correspondences=None,
-    candidates=None,
-    camera_from_table=None,
-    up=None,
-    mask=None,
-    bounds=None,
-    scorer=None,
-    progress=None,
-    on_incumbent=None,
-) -> Result:
-    """RANSAC-Tree (module docstring) or, with ``config.method == "ransac-greedy"``, the thesis's
+def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondences=None, candidates=None, on_incumbent=None) -> Result:
+    """RANSAC-Tree (module docstring) on a prepared frame (problem.prepare; ``estimate`` calls
+    it for ``method="ransac-tree"``) or, with ``config.method == "ransac-greedy"``, the thesis's
     greedy baseline: each object's candidate cheapest alone, no search.
 
     ``correspondences``: Correspondences per model (a dict or a list); None: the geometric source
-    (descriptors.geometric on the object points). ``candidates``: {model: (N, 4, 4)} camera-from-model
+    (cfg.geometric, on the object points). ``candidates``: {model: (N, 4, 4)} camera-from-model
     poses from any learner, added to the first episode's. ``on_incumbent(dict)``: every cheaper
     answer, with its episode, w, candidates per model and PAC bound (``pac``).
     """
     cfg = config
-    frame = prepare(
-        observation, objects, cfg, camera_from_table=camera_from_table, up=up, mask=mask, bounds=bounds, scorer=scorer, progress=progress
-    )
     say, t0 = frame.say, frame.t0
     deadline = None if cfg.time_limit is None else t0 + cfg.time_limit
     rng = np.random.default_rng(cfg.seed)
@@ -310,11 +294,9 @@ def estimate_ransac_tree(
     cam = frame.pre.observation.camera
     if width == "auto":
         width = auto_search_width(cam, list(frame.unique.values()), frame.pre.observation.depth, cfg.scoring_width)
-    if width is not None and scoring_factor(cam, width) != scoring_factor(cam, cfg.scoring_width):
-        frame.scorer.drop_scene(frame.scene)  # scored at the search's width, as the grid methods do
-        frame.scene = frame.scorer.add_scene(frame.pre.observation, delta=cfg.delta, scoring_width=width)
-    sc = frame.scorer.scene(frame.scene)
-    tree = RansacTree(frame.scorer, frame.scene, counts, cfg, sc.n_observed)
+    # scored at the search's width, as the grid methods' search is
+    scene = frame.scorer.add_scene(frame.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width if width is None else width)
+    tree = RansacTree(frame.scorer, scene, counts, cfg, frame.scorer.scene(scene).n_observed)
     sources = {m: CandidateSource(c, cfg, rng, frame.unique[m].diameter) for m, c in corr.items()}
     for model, poses in (candidates or {}).items():
         if model not in frame.unique:
@@ -343,7 +325,7 @@ def estimate_ransac_tree(
             # the votes' best distinct poses, a learner's candidates (not counted by Eq. 6.1)
             src, fresh = sources[model], []
             for p in voted[model][: 40 * cfg.ransac_batch]:
-                if src._is_new(p, fresh):
+                if src.is_new(p, fresh):
                     fresh.append(p)
                     if len(fresh) >= 4 * cfg.ransac_batch:
                         break
@@ -409,7 +391,7 @@ def estimate_ransac_tree(
         best = dict(greedy(tree), status="fallback", bound=math.inf, lower_bound=0.0)
     gids = best["gids"]
     objs = objects_of(tree, frame, gids)
-    ev = frame.scorer.evaluate(frame.scene, [Placement.of(o.model, o.pose) for o in objs])
+    ev = frame.scorer.evaluate(scene, [Placement.of(o.model, o.pose) for o in objs])
     depth = ev.pop("depth")
     stats = {
         "episodes": episodes,
@@ -426,5 +408,5 @@ def estimate_ransac_tree(
     }
     return Result(
         objs, float(best["cost"]), float(best["bound"]), best["status"], cfg.method, frame.T_ct, ev,
-        np.where(np.isfinite(depth), depth, 0), frame.scorer.scoring_depth(frame.scene), stats,
+        np.where(np.isfinite(depth), depth, 0), frame.scorer.scoring_depth(scene), stats,
     )  # fmt: skip
