@@ -1,7 +1,7 @@
 """RANSAC-Tree on stacked 6-DoF scenes (issue 13's bar): recall, the greedy baseline, the PAC bound.
 
     python benchmarks/stacked.py --bop DIR [--scenes 30] [--source drawn|ppf|fpfh] [--time-limit 60]
-        [--inliers 0.5] [--matches 60] [--config JSON] [--json out.json]
+        [--inliers 0.5] [--matches 60] [--config JSON] [--no-greedy] [--diagnose] [--json out.json]
 
 DIR is a BOP folder of ``perch-jax synth --scene stacked`` (it is generated there when absent:
 ``--generate N`` scenes, seed 11, 3-5 YCB-V objects, 0-2 clutter, no walls). Per scene both
@@ -16,12 +16,17 @@ Printed: ADD-S < 0.1 d recall of both over the BOP targets (objects at least 10 
 the generator's scene_gt_info) and over the occluded ones among them (visible fraction < 0.7), and for every episode k the share of scenes
 whose incumbent after episode k has every target right against the mean Eq. 6.1 bound reported
 at episode k (the bound is over the triplets drawn: it lower-bounds the chance that each object
-had a triplet of inliers, not that the search returned the truth).
+had a triplet of inliers, not that the search returned the truth); mean seconds and candidates
+scored (rendered alone or given placed objects) per scene. ``--diagnose``: per target, the least
+ADD-S over every candidate its model had at the end, and of the missed targets how many had one
+within 0.1 d (the search or the cost missed it) and how many had none (the candidates did).
+``--config '{"edge_search": "aee"}'`` compares the tree's edge searches.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import pathlib
 import time
@@ -72,6 +77,35 @@ def errors(gts, models, objects) -> list[float]:
     return out
 
 
+@contextlib.contextmanager
+def _trees():
+    """The RansacTree objects built inside (to read their candidates after the run)."""
+    from perch_jax.estimation import ransac_tree as RT
+
+    trees, orig = [], RT.RansacTree.__init__
+
+    def spy(self, *a, **k):
+        orig(self, *a, **k)
+        trees.append(self)
+
+    RT.RansacTree.__init__ = spy
+    try:
+        yield trees
+    finally:
+        RT.RansacTree.__init__ = orig
+
+
+def best_candidates(tree, gts, models) -> list[float]:
+    """Per ground-truth object, the least ADD-S / d over every candidate its model had at the end."""
+    out = []
+    for g in gts:
+        m = models[g.obj_id]
+        poses = [p for cs in tree.sets.get(m.name, []) for p in cs.poses]
+        pts = model_points(m)
+        out.append(min((M.adds(pts, p, g.pose) / m.diameter for p in poses), default=float("inf")))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--bop", required=True)
@@ -83,6 +117,7 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds (the config may set time_limit null: none)")
     ap.add_argument("--config", default="{}", help="JSON of EstimatorConfig fields for both methods")
     ap.add_argument("--no-greedy", action="store_true")
+    ap.add_argument("--diagnose", action="store_true", help="per missed object: had the tree a candidate within 0.1 d?")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     root = pathlib.Path(args.bop)
@@ -106,13 +141,20 @@ def main(argv=None) -> int:
             inc = []
             cfg = EstimatorConfig(**({"method": method, "time_limit": args.time_limit} | extra))
             t0 = time.perf_counter()
-            res = estimate(ds.observation(s, 0), objs, cfg, correspondences=corr, camera_from_table=ds.table(s, 0), on_incumbent=inc.append)
+            with _trees() as trees:
+                res = estimate(
+                    ds.observation(s, 0), objs, cfg, correspondences=corr, camera_from_table=ds.table(s, 0), on_incumbent=inc.append
+                )
             row[method] = {
                 "errors": errors(gts, models, res.objects),
                 "seconds": time.perf_counter() - t0,
                 "status": res.status,
                 "cost": res.cost,
+                "scored": res.stats.get("hypotheses_scored"),  # candidates rendered and scored (alone or given objects)
+                "setup_seconds": res.stats.get("setup_seconds"),
             }
+            if method == "ransac-tree" and args.diagnose and trees:
+                row[method]["best_candidate"] = best_candidates(trees[0], gts, models)
             if method == "ransac-tree":
                 eps = res.stats["episodes"]
                 target = [g.visib_fract is None or g.visib_fract >= VISIB_GT_MIN for g in gts]
@@ -129,7 +171,8 @@ def main(argv=None) -> int:
         print(
             f"scene {s}: tree {sum(e < 0.1 for e in r['errors'])}/{len(gts)} greedy {sum(e < 0.1 for e in g['errors'])}/{len(gts)}"
             f" [{r['seconds']:.1f} s, {len(r['episodes'])} episodes, {r['status']}] visible {' '.join(f'{v:.2f}' for v in row['visible'])}"
-            f" errors {' '.join(f'{e:.3f}' for e in r['errors'])}",
+            f" errors {' '.join(f'{e:.3f}' for e in r['errors'])}"
+            + (f" best candidates {' '.join(f'{e:.3f}' for e in r['best_candidate'])}" if "best_candidate" in r else ""),
             flush=True,
         )
     if args.json:
@@ -152,6 +195,21 @@ def main(argv=None) -> int:
         a, n = recall(method)
         b, m = recall(method, True)
         print(f"{method}: recall {a}/{n} = {a / max(n, 1):.3f}; occluded (0.1 <= visible < {OCCLUDED}) {b}/{m} = {b / max(m, 1):.3f}")
+        rs = [r[method] for r in rows if method in r]
+        print(
+            f"  seconds per scene: mean {np.mean([x['seconds'] for x in rs]):.1f}, median {np.median([x['seconds'] for x in rs]):.1f}"
+            f"; candidates scored per scene: mean {np.mean([x['scored'] or 0 for x in rs]):.0f}"
+        )
+    if args.diagnose:  # a miss is the candidates' (none within 0.1 d) or the search's / cost's
+        miss = [
+            (bc < 0.1)
+            for r in rows
+            for e, bc, v in zip(r["ransac-tree"]["errors"], r["ransac-tree"].get("best_candidate", []), r["visible"])
+            if (v is None or v >= VISIB_GT_MIN) and e >= 0.1
+        ]
+        print(
+            f"missed targets: {len(miss)}; with a candidate within 0.1 d (search or cost): {sum(miss)}; without (candidates): {len(miss) - sum(miss)}"
+        )
     k = max(len(r["ransac-tree"]["episodes"]) for r in rows)
     print("episode | scenes | all right | mean PAC bound")
     for e in range(k):

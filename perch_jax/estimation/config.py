@@ -108,6 +108,12 @@ class EstimatorConfig:
     geometric_poses (off): with "ppf", the votes' best distinct clustered poses also become candidates
     of each object's first episode (``ransac_batch`` of the ``4 x ransac_batch`` best, by the depth
     fitness), as a learner's candidates would (they are not counted by the PAC bound).
+    edge_search: how each episode searches the tree: "mha" (default: Focal-MHA* at w, every
+    successor batch of an expanded state scored given its objects), "aee" (ESP* + AEE*: edges at
+    their cost alone, scored given the placed objects only where the search needs to know they hold,
+    estimation.edge_existence) or "lazy-wa" (its baseline, Lazy WA* at w = 1); existence_slack: an
+    edge exists for "aee"/"lazy-wa" when its cost given the placed objects is at most its cost
+    alone plus this.
     """
 
     method: str = "cperch"
@@ -152,6 +158,8 @@ class EstimatorConfig:
     seed: int = 0
     geometric: str = "ppf"
     geometric_poses: bool = False
+    edge_search: str = "mha"
+    existence_slack: float = 0.05
 
     def validate(self) -> None:
         if self.method not in METHODS:
@@ -190,6 +198,10 @@ class EstimatorConfig:
             raise InputError("ransac_episodes", f"must be a whole number >= 1 or None, got {self.ransac_episodes!r}")
         if self.geometric not in ("ppf", "fpfh"):
             raise InputError("geometric", f"must be 'ppf' or 'fpfh', got {self.geometric!r}")
+        if self.edge_search not in ("mha", "aee", "lazy-wa"):
+            raise InputError("edge_search", f"must be 'mha', 'aee' or 'lazy-wa', got {self.edge_search!r}")
+        if not 0 <= self.existence_slack <= 2:
+            raise InputError("existence_slack", f"must be between 0 and 2, got {self.existence_slack}")
         if not self.w_decrement >= 0:
             raise InputError("w_decrement", f"must be >= 0, got {self.w_decrement}")
         if self.method == "d2p" and not self.detections:

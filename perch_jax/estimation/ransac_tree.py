@@ -21,6 +21,10 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   re-searching with the memo costs the same edges once and finds the same paths), then adds a
   batch of candidates for the next object (round robin) and lowers w by ``cfg.w_decrement``
   (at least 1).
+  With ``cfg.edge_search`` "aee" or "lazy-wa" an episode is instead ESP* + AEE* (or Lazy WA*)
+  on the tree read as a graph of probabilistic edges (:mod:`perch_jax.estimation.edge_existence`):
+  edges at their cost alone, scored given the placed objects only where the search must know
+  that they hold.
 - **Incumbents**: every episode's answer cheaper than the ones before, with the PAC bound of
   Eq. 6.1 (:func:`pac_of`).
 """
@@ -35,6 +39,7 @@ from collections import Counter
 import numpy as np
 
 from perch_jax.errors import InputError
+from perch_jax.estimation import edge_existence
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
 from perch_jax.estimation.problem import Frame, auto_search_width
@@ -341,28 +346,37 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
     turn, stale = 0, 0
     if cfg.method == "ransac-greedy":
         best = dict(greedy(tree), status="solved", bound=math.inf, lower_bound=0.0)
-    res = None
+    memory = edge_existence.Memory()
     while cfg.method != "ransac-greedy":
-        t = None if deadline is None else max(0.0, deadline - time.perf_counter())
-        res = improved_mha_star(tree, None, [tree.h_depth, tree.h_overlap], w=w, variant="focal", limits=Limits(time=t, expansions=left))
+        if cfg.edge_search == "mha":
+            t = None if deadline is None else max(0.0, deadline - time.perf_counter())
+            res = improved_mha_star(
+                tree, None, [tree.h_depth, tree.h_overlap], w=w, variant="focal", limits=Limits(time=t, expansions=left)
+            )
+            gids, expanded, extra = (res.goal.gids if res.goal is not None else None), res.stats.expanded, {}
+        else:  # ESP* + AEE* or Lazy WA* on the edges' existence (w unused: both exact on the lazy costs)
+            res = edge_existence.search(tree, cfg.edge_search, memory, deadline=deadline, max_expansions=left)
+            gids, expanded, extra = res.gids, res.expanded, {"lazy_cost": res.lazy, "evaluations": res.evaluations, "batches": res.batches}
         pac = pac_of(tree, sources)
         ep = {
-            "episode": len(episodes), "w": w, "status": res.status, "cost": res.cost, "expanded": res.stats.expanded,
+            "episode": len(episodes), "w": w, "status": res.status, "cost": res.cost, "expanded": expanded,
             "candidates": {m: tree.n_candidates(m) for m in counts}, "pac": pac["bound"],
-            "seconds": round(time.perf_counter() - t0, 3),
+            "seconds": round(time.perf_counter() - t0, 3), **extra,
         }  # fmt: skip
         episodes.append(ep)
         if left is not None:
-            left -= res.stats.expanded
-        if res.goal is not None and (best is None or res.cost < best["cost"]):
-            best = {"gids": res.goal.gids, "cost": res.cost, "pac": pac, "episode": ep["episode"]}
+            left -= expanded
+        if gids is not None and (best is None or res.cost < best["cost"]):
+            best = {"gids": gids, "cost": res.cost, "pac": pac, "episode": ep["episode"]}
             if on_incumbent is not None:
                 on_incumbent(
                     {"cost": float(res.cost), "source": "search", "w": w, "episode": ep["episode"], "seconds": ep["seconds"],
                      "pac": pac, "candidates": ep["candidates"],
-                     "objects": [o.to_dict() for o in objects_of(tree, frame, res.goal.gids)]}
+                     "objects": [o.to_dict() for o in objects_of(tree, frame, gids)]}
                 )  # fmt: skip
-        if best is not None:
+        if best is not None and cfg.edge_search != "mha":  # exact on the lazy costs; nothing proven over the tree
+            best.update(status=res.status, bound=math.inf, lower_bound=0.0)
+        elif best is not None:
             # over the tree as the last search saw it (the loop ends before densifying): solved,
             # the best cost <= this search's <= w x the tree's optimum; else cost / its lower bound
             lb = res.lower_bound
@@ -370,7 +384,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
             best["bound"] = w if res.status == "solved" else (best["cost"] / lb if lb > 0 else math.inf)
             best["lower_bound"] = lb
         say(
-            f"episode {ep['episode']}: w {w:g}, {res.status}, cost {res.cost:.4f}, {res.stats.expanded} expansions, PAC {pac['bound']} [{ep['seconds']:.1f} s]"
+            f"episode {ep['episode']}: w {w:g}, {res.status}, cost {res.cost:.4f}, {expanded} expansions, PAC {pac['bound']} [{ep['seconds']:.1f} s]"
         )
         out_of_time = deadline is not None and time.perf_counter() >= deadline
         if out_of_time or (left is not None and left <= 0) or (max_ep is not None and len(episodes) >= max_ep):
@@ -396,6 +410,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
     stats = {
         "episodes": episodes,
         "expanded": sum(e["expanded"] for e in episodes),
+        "edge_search": cfg.edge_search,
         "candidates": {m: tree.n_candidates(m) for m in counts},
         "trials": {m: s.trials for m, s in sources.items()},
         "matches": {m: len(c) for m, c in corr.items()},

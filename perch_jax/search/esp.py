@@ -111,7 +111,7 @@ class EdgeStats:
 
 @dataclasses.dataclass
 class PathResult:
-    """``status``: "solved", "no_path" (no path in the realised graph) or "expansion_limit"."""
+    """``status``: "solved", "no_path" (no path in the realised graph), "expansion_limit" or "time_limit"."""
 
     status: str
     path: list
@@ -493,6 +493,7 @@ def aee_star(
     max_groups: int = 6,
     known: Mapping | None = None,
     max_expansions: int | None = None,
+    deadline: float | None = None,
     clock=time.perf_counter,
 ) -> PathResult:
     """ESP* + AEE* interleaved (Sec. 7.6): the shortest path of the realised graph, or "no_path".
@@ -515,7 +516,8 @@ def aee_star(
     until no more search can help, then evaluate one group. ``eval_time``: estimated seconds per
     evaluation (a number, or a callable edge -> seconds), used by AEE* and as the meta-algorithm's
     evaluation clock; None: AEE* uses 1 per group and the clock measures the oracle calls.
-    Groups of ``known`` are not evaluated. p = 1 edges are never evaluated.
+    Groups of ``known`` are not evaluated. p = 1 edges are never evaluated. ``deadline`` (by
+    ``clock``): past it, status "time_limit" with the cheapest goal path verified so far (if any).
     """
     if interleave not in ("time", "paths"):
         raise ValueError("interleave must be 'time' or 'paths'")
@@ -542,6 +544,8 @@ def aee_star(
         mf = S.min_f()
         if U <= min(INF if mf is None else mf, og_min):
             return done("solved" if ukey is not None else "no_path", ukey)
+        if deadline is not None and clock() >= deadline:
+            return done("time_limit", ukey)
         can_search = mf is not None and mf < U
         if can_search and interleave == "time":
             t_search = clock() - t0 - stats.oracle_seconds
@@ -605,6 +609,7 @@ def lazy_weighted_astar(
     check_all_edges: bool = True,
     prefer_certain: bool = False,
     max_expansions: int | None = None,
+    deadline: float | None = None,
     clock=time.perf_counter,
 ) -> PathResult:
     """Lazy Weighted A* (Cohen, Phillips & Likhachev 2014): edges are put in OPEN unevaluated, with
@@ -618,7 +623,8 @@ def lazy_weighted_astar(
     included (the oracle makes those cheap or not). False: p = 1 edges are trusted and a group's
     first answer is reused for its other edges (one oracle call per group). Ties on f go to the
     deeper entry; with ``prefer_certain``, first to the path with fewer p < 1 edges (the tie rule
-    :func:`aee_star` uses, for a like-for-like comparison).
+    :func:`aee_star` uses, for a like-for-like comparison). Past ``deadline`` (by ``clock``):
+    status "time_limit", no path.
     """
     if w < 1:
         raise ValueError("w must be >= 1")
@@ -664,6 +670,8 @@ def lazy_weighted_astar(
             continue
         if max_expansions is not None and stats.expansions >= max_expansions:
             return done("expansion_limit", None)
+        if deadline is not None and clock() >= deadline:
+            return done("time_limit", None)
         g = -ng
         closed[x] = (g, parent, e, nu)
         stats.expansions += 1

@@ -269,3 +269,18 @@ def test_aee_star_too_many_groups_falls_back_to_fail_first():
     P = star([(10.0, groups), (11.0, [])], {"g0": True, "g1": True, "g2": False, "g3": True})
     res = aee_star(P, interleave="paths", max_groups=2)
     assert res.found and res.cost == 11.0 and [group_of(e) for e in P.calls] == ["g2"]
+
+
+def test_a_deadline_stops_both_with_what_is_verified():
+    """Past the deadline: status "time_limit"; AEE* keeps the goal path it has verified (none yet
+    here, at the first step), Lazy WA* returns none; a far deadline changes nothing."""
+    rng = np.random.default_rng(3)
+    P, exists = grid(rng, n=8, n_groups=3)
+    ref = reference_cost(P, exists)
+    ticks = itertools.count()
+    clock = lambda: float(next(ticks))  # noqa: E731  (one tick per look at the clock)
+    for solve in (aee_star, lazy_weighted_astar):
+        res = solve(P, manhattan(P.goal), deadline=0.5, clock=clock)
+        assert res.status == "time_limit" and res.path == [] and res.cost == math.inf
+        far = solve(P, manhattan(P.goal), deadline=math.inf)
+        assert far.found == (ref < math.inf) and (not far.found or math.isclose(far.cost, ref))
