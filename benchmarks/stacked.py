@@ -167,10 +167,11 @@ def main(argv=None) -> int:
                 row[method]["inlier_ratios"] = res.stats["pac"]["inlier_ratios"]
         rows.append(row)
         r = row["ransac-tree"]
-        g = row.get("ransac-greedy", {"errors": []})
+        g = row.get("ransac-greedy")
         print(
-            f"scene {s}: tree {sum(e < 0.1 for e in r['errors'])}/{len(gts)} greedy {sum(e < 0.1 for e in g['errors'])}/{len(gts)}"
-            f" [{r['seconds']:.1f} s, {len(r['episodes'])} episodes, {r['status']}] visible {' '.join(f'{v:.2f}' for v in row['visible'])}"
+            f"scene {s}: tree {sum(e < 0.1 for e in r['errors'])}/{len(gts)}"
+            + (f" greedy {sum(e < 0.1 for e in g['errors'])}/{len(gts)}" if g else "")
+            + f" [{r['seconds']:.1f} s, {len(r['episodes'])} episodes, {r['status']}] visible {' '.join(f'{v:.2f}' for v in row['visible'])}"
             f" errors {' '.join(f'{e:.3f}' for e in r['errors'])}"
             + (f" best candidates {' '.join(f'{e:.3f}' for e in r['best_candidate'])}" if "best_candidate" in r else ""),
             flush=True,

@@ -164,6 +164,9 @@ class EstimatorOptions(BaseModel):
     seed: int | None = None
     geometric: Literal["ppf", "fpfh"] | None = None
     geometric_poses: bool | None = None
+    ransac_icp: bool | None = None
+    edge_search: Literal["mha", "aee", "lazy-wa"] | None = None
+    existence_slack: float | None = None
 
 
 class CorrespondencesIn(BaseModel):

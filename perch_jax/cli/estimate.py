@@ -57,6 +57,10 @@ def add_search_options(x) -> None:
     x.add_argument("--yaw-step", type=float, default=22.5, help="yaw discretisation in degrees (default 22.5)")
     x.add_argument("--ransac-batch", type=int, default=10, help="ransac-tree: candidates added per object and episode (default 10)")
     x.add_argument("--seed", type=int, default=0, help="ransac-tree: seed of the random draws (default 0)")
+    x.add_argument(
+        "--edge-search", default="mha", choices=["mha", "aee", "lazy-wa"],
+        help="ransac-tree: each episode's search: mha (Focal-MHA*, every edge scored; default), aee (ESP* + AEE*: edges scored in context only where needed), lazy-wa",
+    )  # fmt: skip
 
 
 def config_of(args):
@@ -67,6 +71,7 @@ def config_of(args):
     cfg = EstimatorConfig(
         method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
         detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step, ransac_batch=args.ransac_batch, seed=args.seed,
+        edge_search=args.edge_search,
     )  # fmt: skip
     if args.clutter is not None and args.method == "perch":
         cfg.method = "cperch"

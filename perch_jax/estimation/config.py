@@ -108,6 +108,8 @@ class EstimatorConfig:
     geometric_poses (off): with "ppf", the votes' best distinct clustered poses also become candidates
     of each object's first episode (``ransac_batch`` of the ``4 x ransac_batch`` best, by the depth
     fitness), as a learner's candidates would (they are not counted by the PAC bound).
+    ransac_icp: each batch's proposals are also refined by a local 6-DoF ICP against the frame
+    (estimation.ransac.icp_refined) and both compete for the batch by fitness.
     edge_search: how each episode searches the tree: "mha" (default: Focal-MHA* at w, every
     successor batch of an expanded state scored given its objects), "aee" (ESP* + AEE*: edges at
     their cost alone, scored given the placed objects only where the search needs to know they hold,
@@ -158,6 +160,7 @@ class EstimatorConfig:
     seed: int = 0
     geometric: str = "ppf"
     geometric_poses: bool = False
+    ransac_icp: bool = False
     edge_search: str = "mha"
     existence_slack: float = 0.05
 

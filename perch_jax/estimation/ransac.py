@@ -172,3 +172,26 @@ class CandidateSource:
 
     def keep(self, poses: np.ndarray) -> None:
         self.kept = np.concatenate([self.kept, np.asarray(poses).reshape(-1, 4, 4)])
+
+
+def icp_refined(scorer, scene: str, model: str, poses: np.ndarray, camera_from_table: np.ndarray, diameter: float) -> np.ndarray:
+    """(M, 4, 4) camera-from-model: ``poses`` each moved by the scorer's batched local 6-DoF ICP
+    (projective point-to-plane, scoring.refine.icp_local_points) against the frame's observed
+    points: pairs within 0.1 d, moves up to 0.15 d and 25 degrees about each axis, 12 iterations;
+    a pose with under 10 pairs stays where it was. A RANSAC pose from noisy or few inliers is near
+    the truth but not on it; ICP brings it into the cost's few-millimetre reach."""
+    from scipy.spatial.transform import Rotation
+
+    if len(poses) == 0:
+        return poses
+    T_ct = np.asarray(camera_from_table, np.float64)
+    d, turn = float(diameter), math.radians(25.0)
+    motion, matches, _ = scorer.refine_local_poses(
+        scene, model, poses, T_ct, max_dist=0.1 * d, max_shift=0.15 * d, max_lift=0.15 * d, max_turn=turn, max_tilt=turn, iterations=12
+    )
+    motion = np.where((matches >= 10)[:, None], motion, 0.0).astype(np.float64)
+    Tt = np.linalg.inv(T_ct) @ np.asarray(poses, np.float64)
+    out = Tt.copy()
+    out[:, :3, :3] = Rotation.from_rotvec(motion[:, :3]).as_matrix() @ Tt[:, :3, :3]
+    out[:, :3, 3] = Tt[:, :3, 3] + motion[:, 3:]
+    return T_ct @ out

@@ -43,7 +43,7 @@ from perch_jax.estimation import edge_existence
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
 from perch_jax.estimation.problem import Frame, auto_search_width
-from perch_jax.estimation.ransac import CandidateSource, pac_bound, rotation_angle
+from perch_jax.estimation.ransac import CandidateSource, icp_refined, pac_bound, rotation_angle
 from perch_jax.estimation.tree import State
 from perch_jax.scoring.scorer import Placement, Scorer, edge_cost
 from perch_jax.search import Limits, Successors, improved_mha_star
@@ -318,6 +318,8 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         if src is None:
             return 0
         P = src.propose(4 * cfg.ransac_batch)
+        if cfg.ransac_icp and len(P):  # each proposal and its ICP-refined pose compete by fitness
+            P = np.concatenate([P, icp_refined(frame.scorer, scene, model, P, frame.T_ct, frame.unique[model].diameter)])
         cs = tree.add(model, P, "ransac", keep=cfg.ransac_batch)
         if cs is None:
             return 0

@@ -175,3 +175,41 @@ def test_without_correspondences_the_geometric_matches_are_used(stacked):
     assert min(_errors(gts, models, res).values()) < 0.1
     with pytest.raises(InputError, match="geometric"):
         EstimatorConfig(method="ransac-tree", geometric="sift").validate()
+
+
+def test_icp_refinement_brings_a_nearby_pose_onto_the_truth(stacked):
+    """ransac.icp_refined: the true pose of each object at least half visible, moved by 1.5 cm and
+    8 degrees, comes back nearer the truth on average (ADD-S against the generator's pose), at
+    least one at half its error, none more than 0.02 d worse; a pose far from any observed surface
+    (1 m behind the scene: no pairs) is left where it was."""
+    from scipy.spatial.transform import Rotation
+
+    from perch_jax.estimation.ransac import icp_refined
+    from perch_jax.scoring.scorer import Scorer
+
+    ds, gts, models = stacked
+    obs = ds.observation(1, 0)
+    sc = Scorer()
+    scene = sc.add_scene(obs, delta=0.005, scoring_width=320)
+    T_ct = ds.table(1, 0)  # camera-from-table
+    rng = np.random.default_rng(0)
+    better, errs = 0, []
+    for g in gts:
+        if g.visib_fract is not None and g.visib_fract < 0.5:
+            continue
+        m = models[g.obj_id]
+        sc.add_model(m, m.name)
+        P = g.pose.copy()
+        P[:3, :3] = Rotation.from_rotvec(np.radians(8.0) * (v := rng.normal(size=3)) / np.linalg.norm(v)).as_matrix() @ P[:3, :3]
+        P[:3, 3] += 0.015 * (u := rng.normal(size=3)) / np.linalg.norm(u)
+        far = P.copy()
+        far[2, 3] += 1.0
+        out = icp_refined(sc, scene, m.name, np.stack([P, far]), T_ct, m.diameter)
+        pts = np.asarray(m.mesh.vertices)
+        before, after = (M.adds(pts, Q, g.pose) / m.diameter for Q in (P, out[0]))
+        better += after < 0.5 * before
+        errs.append((before, after))
+        assert np.allclose(out[1], far, atol=1e-9)
+    before, after = np.array(errs).T
+    # measured on this scene: 0.039 -> 0.030, 0.052 -> 0.010, 0.074 -> 0.080 (a pose can end a little worse)
+    assert better >= 1 and after.mean() < 0.8 * before.mean() and np.all(after < before + 0.02), errs
