@@ -333,8 +333,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             )
         return _finite(res.to_dict())
 
-    def _ransac_inputs(req: S.EstimateRequest, f: dict) -> dict:
-        """The request's correspondences and candidates, checked (InputError naming the field)."""
+    def _ransac_inputs(req: S.EstimateRequest | S.UploadedFrame, f: dict) -> dict:
+        """The request's (or a job frame's) correspondences and candidates, checked (InputError naming the field)."""
         from perch_jax.estimation.correspondences import from_json, read_candidates
 
         out = {}
@@ -425,7 +425,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             rows = [{"obj_id": e.obj_id, "score": e.score, "pose": e.pose.tolist(), "time": e.time} for e in ests]
             return _finite({"scene_id": s, "im_id": i, "status": res.status, "cost": res.cost, "estimates": rows})
         u = S.UploadedFrame(**frame)
-        out = _estimate(frames.from_request(u.frame, settings.max_image_pixels), u.objects, cfg, queue=False, on_incumbent=incumbent)
+        f = frames.from_request(u.frame, settings.max_image_pixels)
+        out = _estimate(f, u.objects, cfg, queue=False, on_incumbent=incumbent, ransac=_ransac_inputs(u, f))
         dt = time.perf_counter() - t0
         obj_of = dict(zip(u.objects, u.obj_ids or [0] * len(u.objects)))
         rows = [

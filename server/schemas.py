@@ -164,6 +164,7 @@ class EstimatorOptions(BaseModel):
     seed: int | None = None
     geometric: Literal["ppf", "fpfh"] | None = None
     geometric_poses: bool | None = None
+    geometric_matches: int | None = None
     ransac_icp: bool | None = None
     edge_search: Literal["mha", "aee", "lazy-wa"] | None = None
     existence_slack: float | None = None
@@ -241,7 +242,8 @@ class ErrorBody(BaseModel):
 
 class UploadedFrame(BaseModel):
     """One frame of a job, and the ids a BOP results CSV names it by (``obj_ids``: one per
-    entry of ``objects``; default 0)."""
+    entry of ``objects``; default 0); for ransac-tree, the frame's own ``correspondences`` and
+    ``candidates`` (as in /v1/estimate)."""
 
     model_config = ConfigDict(extra="forbid")
     frame: Frame
@@ -249,6 +251,8 @@ class UploadedFrame(BaseModel):
     scene_id: int = 0
     im_id: int = 0
     obj_ids: list[int] | None = None
+    correspondences: list[CorrespondencesIn] | None = Field(default=None, max_length=64)
+    candidates: dict[str, list[list[list[float]]]] | None = None
 
 
 class ScoreFrame(Candidates):

@@ -108,6 +108,8 @@ class EstimatorConfig:
     geometric_poses (off): with "ppf", the votes' best distinct clustered poses also become candidates
     of each object's first episode (``ransac_batch`` of the ``4 x ransac_batch`` best, by the depth
     fitness), as a learner's candidates would (they are not counted by the PAC bound).
+    geometric_matches: matches kept per model from the geometric source (None: its default, 100
+    for "ppf", 300 for "fpfh").
     ransac_icp: each batch's proposals are also refined by a local 6-DoF ICP against the frame
     (estimation.ransac.icp_refined) and both compete for the batch by fitness.
     edge_search: how each episode searches the tree: "mha" (default: Focal-MHA* at w, every
@@ -160,6 +162,7 @@ class EstimatorConfig:
     seed: int = 0
     geometric: str = "ppf"
     geometric_poses: bool = False
+    geometric_matches: int | None = None
     ransac_icp: bool = False
     edge_search: str = "mha"
     existence_slack: float = 0.05
@@ -201,6 +204,9 @@ class EstimatorConfig:
             raise InputError("ransac_episodes", f"must be a whole number >= 1 or None, got {self.ransac_episodes!r}")
         if self.geometric not in ("ppf", "fpfh"):
             raise InputError("geometric", f"must be 'ppf' or 'fpfh', got {self.geometric!r}")
+        gm = self.geometric_matches
+        if gm is not None and not (isinstance(gm, int) and not isinstance(gm, bool) and 3 <= gm <= 10_000):
+            raise InputError("geometric_matches", f"must be a whole number between 3 and 10000 or None, got {gm!r}")
         if self.edge_search not in ("mha", "aee", "lazy-wa"):
             raise InputError("edge_search", f"must be 'mha', 'aee' or 'lazy-wa', got {self.edge_search!r}")
         if not 0 <= self.existence_slack <= 2:

@@ -157,9 +157,7 @@ def search(tree, mode: str, memory: Memory, *, deadline: float | None = None, ma
     gids = path_gids(r.edges) if r.edges else None
     cost = sum(c for _, _, c in tree.edge_terms(gids)) if gids is not None else float("inf")
     lazy = lazy_cost(tree, gids) if gids is not None else float("inf")
-    return Episode(
-        r.status if gids is not None or r.status != "solved" else "no_path", gids, cost, lazy, r.stats.expansions, g.evaluations, g.batches
-    )
+    return Episode(r.status, gids, cost, lazy, r.stats.expansions, g.evaluations, g.batches)
 
 
 def lazy_cost(tree, gids) -> float:

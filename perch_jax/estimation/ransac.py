@@ -178,8 +178,9 @@ def icp_refined(scorer, scene: str, model: str, poses: np.ndarray, camera_from_t
     """(M, 4, 4) camera-from-model: ``poses`` each moved by the scorer's batched local 6-DoF ICP
     (projective point-to-plane, scoring.refine.icp_local_points) against the frame's observed
     points: pairs within 0.1 d, moves up to 0.15 d and 25 degrees about each axis, 12 iterations;
-    a pose with under 10 pairs stays where it was. A RANSAC pose from noisy or few inliers is near
-    the truth but not on it; ICP brings it into the cost's few-millimetre reach."""
+    a pose with under 10 pairs stays where it was. Meant for RANSAC poses near the truth but not
+    on it; pairs with neighbouring objects can also pull a pose away (tests/estimation:
+    one of three perturbed true poses ended a little worse; BENCHMARKS.md "ransac_icp")."""
     from scipy.spatial.transform import Rotation
 
     if len(poses) == 0:

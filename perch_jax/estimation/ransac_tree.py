@@ -258,15 +258,16 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
         pts = cam.backproject(depth)[depth > 0]
         if len(pts) < 3:
             raise InputError("depth", "no object points above the table to match models to")
+        many = {} if cfg.geometric_matches is None else {"max_matches": cfg.geometric_matches}
         if cfg.geometric == "fpfh":
-            return {name: descriptors.geometric(m, pts, rng=rng) for name, m in frame.unique.items()}, {}
+            return {name: descriptors.geometric(m, pts, rng=rng, **many) for name, m in frame.unique.items()}, {}
         out, poses = {}, {}
         for name, m in frame.unique.items():
             # a large workspace: every k-th scene voxel a reference, at most MAX_PPF_REFERENCES
             # (the votes and the pose clustering grow with the references, the latter squared)
             n = len(descriptors.voxel_down(pts, ppf.PPF_VOXEL * m.diameter))
             step = max(5, math.ceil(n / MAX_PPF_REFERENCES))
-            out[name], poses[name], _ = ppf.ppf_with_poses(m, pts, ref_step=step, rng=rng)
+            out[name], poses[name], _ = ppf.ppf_with_poses(m, pts, ref_step=step, rng=rng, **many)
         return out, poses
     items = correspondences.values() if isinstance(correspondences, dict) else correspondences
     out = {}

@@ -79,8 +79,10 @@ def test_the_answer_is_the_least_lazy_cost_path_whose_edges_all_exist(stacked, m
     assert all(e < 0.1 for e in _errors(gts, models, res).values())
 
 
-def test_edge_search_errors_name_the_field():
+def test_edge_search_and_match_count_errors_name_the_field():
     with pytest.raises(InputError, match="edge_search"):
         EstimatorConfig(method="ransac-tree", edge_search="bfs").validate()
     with pytest.raises(InputError, match="existence_slack"):
         EstimatorConfig(method="ransac-tree", existence_slack=-1).validate()
+    with pytest.raises(InputError, match="geometric_matches"):
+        EstimatorConfig(method="ransac-tree", geometric_matches=2).validate()

@@ -5,6 +5,7 @@ a client gets for bad input."""
 from __future__ import annotations
 
 import base64
+import time
 
 import numpy as np
 import pytest
@@ -268,8 +269,9 @@ def test_remote_scorer_runs_the_search_here_and_the_scoring_there(server, bop):
 def test_ransac_tree_over_http_and_the_cli_take_given_correspondences(server, bop, uploaded, tmp_path):
     """``method: ransac-tree`` with matches in the request gives, over HTTP, the very poses of the
     same call in process (same seed, no time limit reached); ``perch-jax estimate --method
-    ransac-tree --correspondences FILE`` writes a result row per object; a match for a model
-    not in the request is a 422 naming the field."""
+    ransac-tree --correspondences FILE`` writes a result row per object; a job frame uploaded
+    with the same matches gets the same poses; a match for a model not in the request is a 422
+    naming the field."""
     import json
 
     from perch_jax import EstimatorConfig, estimate
@@ -304,6 +306,16 @@ def test_ransac_tree_over_http_and_the_cli_take_given_correspondences(server, bo
         bad = dict(body, correspondences=[dict(wire[0], model="m-0000000000000000")])
         e = c.post("/v1/estimate", json=bad)
         assert e.status_code == 422 and e.json()["field"].startswith("correspondences"), e.text
+        # the same frame and matches as a job's uploaded frame: the same poses
+        r = c.post("/v1/jobs", json={"frames": [{k: body[k] for k in ("frame", "objects", "correspondences")}], "config": opts})
+        assert r.status_code == 201, r.text
+        jid, t0 = r.json()["id"], time.time()
+        while c.get(f"/v1/jobs/{jid}").json()["state"] not in ("done", "failed") and time.time() - t0 < 600:
+            time.sleep(0.5)
+        job = c.get(f"/v1/jobs/{jid}/result").json()["frames"]
+        assert job[0]["ok"], job
+        for a, b in zip(job[0]["result"]["objects"], got["objects"]):
+            assert a["model"] == b["model"] and np.allclose(a["pose"], b["pose"], atol=1e-6)
     mine = estimate(obs, [local[g.obj_id] for g in gts], EstimatorConfig(**opts), correspondences=corr)
     assert got["method"] == "ransac-tree" and len(got["objects"]) == len(mine.objects) == len(gts)
     for a, b in zip(got["objects"], mine.objects):
