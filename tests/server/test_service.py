@@ -266,6 +266,37 @@ def test_remote_scorer_runs_the_search_here_and_the_scoring_there(server, bop):
     np.testing.assert_array_equal(remote.depth, local.depth)
 
 
+def test_remote_scorer_runs_ransac_tree_too(server, bop):
+    """RANSAC-Tree through RemoteScorer (its candidate sets, subsets and the ICP of ``ransac_icp``
+    all on the server) and in process, with the same drawn matches and seed: the same poses and
+    cost; and the existence search (``edge_search`` "lazy-wa") the same way."""
+    from perch_jax_client import RemoteScorer
+
+    from perch_jax import EstimatorConfig, estimate
+    from perch_jax.estimation.correspondences import drawn_from_truth
+    from perch_jax.geometry.volume import sample_surface
+
+    gts = bop.ground_truth(1, 0)
+    models = [bop.load_model(g.obj_id) for g in gts]
+    obs = bop.observation(1, 0)
+    cloud = obs.camera.backproject(obs.depth)[obs.depth > 0]
+    rng = np.random.default_rng(4)
+    corr = [
+        drawn_from_truth(m.name, sample_surface(m.mesh, 300, np.random.default_rng(1))[0], g.pose, 40, 0.6, rng, scene_points=cloud)
+        for m, g in zip(models, gts)
+    ]
+    for extra in ({"ransac_icp": True}, {"edge_search": "lazy-wa"}):
+        cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=2, ransac_trials=100, **extra)
+        local = estimate(obs, models, cfg, correspondences=corr)
+        with RemoteScorer(server) as rs:
+            remote = estimate(obs, models, cfg, correspondences=corr, scorer=rs)
+            assert rs.calls > 5
+        assert remote.cost == pytest.approx(local.cost, abs=1e-9) and len(remote.objects) == len(local.objects), extra
+        for a, b in zip(remote.objects, local.objects):
+            assert a.model == b.model
+            np.testing.assert_allclose(a.pose, b.pose, atol=1e-6)
+
+
 def test_ransac_tree_over_http_and_the_cli_take_given_correspondences(server, bop, uploaded, tmp_path):
     """``method: ransac-tree`` with matches in the request gives, over HTTP, the very poses of the
     same call in process (same seed, no time limit reached); ``perch-jax estimate --method
