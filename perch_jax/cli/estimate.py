@@ -9,7 +9,7 @@ import numpy as np
 
 from perch_jax.cli.output import parse_floats, parse_ids, say
 from perch_jax.errors import InputError
-from perch_jax.estimation.config import METHODS
+from perch_jax.estimation.config import EDGE_SEARCHES, METHODS
 
 
 def add_parser(sub) -> None:
@@ -58,7 +58,7 @@ def add_search_options(x) -> None:
     x.add_argument("--ransac-batch", type=int, default=10, help="ransac-tree: candidates added per object and episode (default 10)")
     x.add_argument("--seed", type=int, default=0, help="ransac-tree: seed of the random draws (default 0)")
     x.add_argument(
-        "--edge-search", default="mha", choices=["mha", "aee", "lazy-wa"],
+        "--edge-search", default="mha", choices=list(EDGE_SEARCHES),
         help="ransac-tree: each episode's search: mha (Focal-MHA*, every edge scored; default), aee (ESP* + AEE*: edges scored in context only where needed), lazy-wa",
     )  # fmt: skip
 

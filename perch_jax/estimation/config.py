@@ -11,6 +11,7 @@ from perch_jax.errors import InputError
 
 SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering
 METHODS = ("perch", "cperch", "d2p", "greedy", "bficp", "ransac-tree", "ransac-greedy")
+EDGE_SEARCHES = ("mha", "aee", "lazy-wa")  # ransac-tree's episode searches (edge_search)
 RANSAC_METHODS = ("ransac-tree", "ransac-greedy")
 
 
@@ -207,8 +208,8 @@ class EstimatorConfig:
         gm = self.geometric_matches
         if gm is not None and not (isinstance(gm, int) and not isinstance(gm, bool) and 3 <= gm <= 10_000):
             raise InputError("geometric_matches", f"must be a whole number between 3 and 10000 or None, got {gm!r}")
-        if self.edge_search not in ("mha", "aee", "lazy-wa"):
-            raise InputError("edge_search", f"must be 'mha', 'aee' or 'lazy-wa', got {self.edge_search!r}")
+        if self.edge_search not in EDGE_SEARCHES:
+            raise InputError("edge_search", f"must be one of {EDGE_SEARCHES}, got {self.edge_search!r}")
         if not 0 <= self.existence_slack <= 2:
             raise InputError("existence_slack", f"must be between 0 and 2, got {self.existence_slack}")
         if not self.w_decrement >= 0:

@@ -39,19 +39,27 @@ GOAL = "goal"
 BAND = 0.1  # width of a prior's lazy-cost band
 
 
+class Memory:
+    """What the oracle learnt, kept across a run's episodes (the tree's memo keeps the renders):
+    ``known`` edge group -> exists, ``tally`` lazy-cost band -> [existed, evaluated], ``priors``
+    edge group -> the p first given."""
+
+    def __init__(self):
+        self.known, self.tally, self.priors = {}, {}, {}
+
+
 class ExistenceGraph:
     """:class:`~perch_jax.search.esp.EdgeProblem` over the tree's candidates as they stand.
 
-    ``known`` (edge group -> exists) and ``tally`` (band -> [existed, evaluated]) persist across
+    ``memory`` (:class:`Memory`: what the oracle answered, the priors given) persists across
     episodes when passed in: a densified tree is searched again without re-asking the oracle.
     """
 
-    def __init__(self, tree, known: dict | None = None, tally: dict | None = None, priors: dict | None = None):
+    def __init__(self, tree, memory: Memory | None = None):
         self.tree, self.cfg = tree, tree.cfg
         self.start, self.goal = State(()), GOAL
-        self.known = {} if known is None else known
-        self.tally = {} if tally is None else tally
-        self.priors = {} if priors is None else priors  # group -> p (the value first given)
+        memory = memory or Memory()
+        self.known, self.tally, self.priors = memory.known, memory.tally, memory.priors
         self.batches = 0  # (state, model, batch) renders this graph's oracle calls caused
         self.batch_seconds = 0.0
         self.evaluations = 0
@@ -139,17 +147,10 @@ class Episode:
     batches: int  # renders they caused
 
 
-class Memory:
-    """What the oracle learnt, kept across a run's episodes (the tree's memo keeps the renders)."""
-
-    def __init__(self):
-        self.known, self.tally, self.priors = {}, {}, {}
-
-
 def search(tree, mode: str, memory: Memory, *, deadline: float | None = None, max_expansions: int | None = None) -> Episode:
     """``mode`` "aee" (ESP* + AEE*, the thesis's time meta-algorithm) or "lazy-wa" (Lazy WA*, w = 1,
     one oracle call per edge) on :class:`ExistenceGraph` of ``tree``."""
-    g = ExistenceGraph(tree, memory.known, memory.tally, memory.priors)
+    g = ExistenceGraph(tree, memory)
     if mode == "aee":
         r = aee_star(g, g.h, eval_time=g.eval_time, known=dict(memory.known), max_expansions=max_expansions, deadline=deadline)
     else:

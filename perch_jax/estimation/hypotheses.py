@@ -24,11 +24,11 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from perch_jax.errors import InputError
 from perch_jax.estimation.footprints import hulls as footprint_hulls
 from perch_jax.estimation.footprints import moved_hulls
+from perch_jax.estimation.icp import apply_6dof
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.geometry.volume import sample_surface
 from perch_jax.scene.table import table_poses
@@ -261,10 +261,8 @@ def _lift(
         scene, name, T_ct @ Tt, T_ct, max_dist=reach * cfg.grid_step / 4, max_shift=reach * cfg.grid_step / 4, max_lift=cfg.max_lift,
         max_turn=reach * math.radians(cfg.yaw_step_deg) / 4, max_tilt=tilt_reach * math.radians(cfg.max_tilt_deg), iterations=iterations, samples=samples,
     )  # fmt: skip
-    motion = np.where((matches >= 10)[:, None], motion, 0.0).astype(np.float64)
-    out = Tt.copy()
-    out[:, :3, :3] = Rotation.from_rotvec(motion[:, :3]).as_matrix() @ Tt[:, :3, :3]
-    out[:, :3, 3] = Tt[:, :3, 3] + motion[:, 3:]
+    out = apply_6dof(Tt, motion, matches)
+    motion = np.where((matches >= 10)[:, None], motion, 0.0)  # the moves apply_6dof made
     dx, dy, dth = motion[:, 3], motion[:, 4], motion[:, 2]
     return out, X + dx, Y + dy, A + dth, moved_hulls(hulls, X, Y, dx, dy, dth)
 

@@ -81,6 +81,20 @@ def icp_3dof(
     return float(t[0]), float(t[1]), float(th), rms, m
 
 
+def apply_6dof(table_from_model: np.ndarray, motion: np.ndarray, matches: np.ndarray, min_matches: int = 10) -> np.ndarray:
+    """(N, 4, 4) table-frame poses moved by the scorer's local 6-DoF ICP (Scorer.refine_local_poses):
+    ``motion`` (N, 6) (rx, ry, rz, tx, ty, tz), a turn about each model origin then a shift; a pose
+    with under ``min_matches`` correspondences (``matches`` (N,)) stays where it was."""
+    from scipy.spatial.transform import Rotation
+
+    m = np.where((np.asarray(matches) >= min_matches)[:, None], motion, 0.0).astype(np.float64)
+    T = np.asarray(table_from_model, np.float64)
+    out = T.copy()
+    out[:, :3, :3] = Rotation.from_rotvec(m[:, :3]).as_matrix() @ T[:, :3, :3]
+    out[:, :3, 3] = T[:, :3, 3] + m[:, 3:]
+    return out
+
+
 def apply_3dof(table_from_model: np.ndarray, dx: float, dy: float, dyaw: float) -> np.ndarray:
     """Turn a table-frame pose by dyaw about the vertical through its origin, then shift it."""
     T = np.asarray(table_from_model, np.float64).copy()

@@ -181,7 +181,7 @@ def icp_refined(scorer, scene: str, model: str, poses: np.ndarray, camera_from_t
     a pose with under 10 pairs stays where it was. Meant for RANSAC poses near the truth but not
     on it; pairs with neighbouring objects can also pull a pose away (tests/estimation:
     one of three perturbed true poses ended a little worse; BENCHMARKS.md "ransac_icp")."""
-    from scipy.spatial.transform import Rotation
+    from perch_jax.estimation.icp import apply_6dof
 
     if len(poses) == 0:
         return poses
@@ -190,9 +190,4 @@ def icp_refined(scorer, scene: str, model: str, poses: np.ndarray, camera_from_t
     motion, matches, _ = scorer.refine_local_poses(
         scene, model, poses, T_ct, max_dist=0.1 * d, max_shift=0.15 * d, max_lift=0.15 * d, max_turn=turn, max_tilt=turn, iterations=12
     )
-    motion = np.where((matches >= 10)[:, None], motion, 0.0).astype(np.float64)
-    Tt = np.linalg.inv(T_ct) @ np.asarray(poses, np.float64)
-    out = Tt.copy()
-    out[:, :3, :3] = Rotation.from_rotvec(motion[:, :3]).as_matrix() @ Tt[:, :3, :3]
-    out[:, :3, 3] = Tt[:, :3, 3] + motion[:, 3:]
-    return T_ct @ out
+    return T_ct @ apply_6dof(np.linalg.inv(T_ct) @ np.asarray(poses, np.float64), motion, matches)
