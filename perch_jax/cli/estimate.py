@@ -61,6 +61,10 @@ def add_search_options(x) -> None:
         "--edge-search", default="mha", choices=list(EDGE_SEARCHES),
         help="ransac-tree: each episode's search: mha (Focal-MHA*, every edge scored; default), aee (ESP* + AEE*: edges scored in context only where needed), lazy-wa",
     )  # fmt: skip
+    x.add_argument(
+        "--geometric-poses", action="store_true",
+        help="ransac-tree with PPF matches: each object's second batch is PPF's distinct voted poses (off by default; see BENCHMARKS.md)",
+    )  # fmt: skip
 
 
 def config_of(args):
@@ -71,7 +75,7 @@ def config_of(args):
     cfg = EstimatorConfig(
         method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
         detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step, ransac_batch=args.ransac_batch, seed=args.seed,
-        edge_search=args.edge_search,
+        edge_search=args.edge_search, geometric_poses=args.geometric_poses,
     )  # fmt: skip
     if args.clutter is not None and args.method == "perch":
         cfg.method = "cperch"

@@ -1,4 +1,5 @@
-"""The baselines: greedy (best single-object pose per object) and brute-force ICP without rendering."""
+"""The baselines: greedy (best single-object pose per object) and brute-force ICP without rendering;
+for the RANSAC-Tree (estimation.ransac_tree) the thesis's greedy baseline and a depth-first dive."""
 
 from __future__ import annotations
 
@@ -82,3 +83,26 @@ def bf_icp(tree: SceneTree, samples: int = 400, max_orders: int = 720):
         if total < best_cost:
             best, best_cost = chosen, total
     return best, best_cost
+
+
+def ransac_dive(tree) -> dict:
+    """A scene completed depth first: from the root, the cheapest successor each time (given the
+    objects placed before it, unlike :func:`ransac_greedy`); its cost is the path's through the tree."""
+    s, cost = tree.start, 0.0
+    while not tree.is_goal(s):
+        succ = tree.successors(s)
+        j = int(np.argmin(succ.costs))
+        s, cost = succ.states[j], cost + float(succ.costs[j])
+    return {"gids": s.gids, "cost": cost}
+
+
+def ransac_greedy(tree) -> dict:
+    """The thesis's greedy baseline: each object at its candidate cheapest alone (a replicate
+    at the next cheapest), no search; its cost is that path's through the tree, in which a
+    placement that is pruned given the objects before it still counts its cost."""
+    gids = []
+    for m, n in tree.counts.items():
+        refs = sorted(((float(f), (m, b, i)) for b, s in enumerate(tree.sets[m]) for i, f in enumerate(s.fitness)))
+        gids += [r for _, r in refs[:n]] + [(m, -1, -1)] * max(0, n - len(refs))  # -1: ransac_tree.NOT_FOUND
+    gids = tuple(gids)
+    return {"gids": gids, "cost": sum(c for _, _, c in tree.edge_terms(gids))}

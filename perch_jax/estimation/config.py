@@ -106,9 +106,11 @@ class EstimatorConfig:
     the monotone tree; seed: the random draws (a run with the same seed, and no time limit
     reached, is reproducible); geometric: the correspondence source when none are given,
     "ppf" (point pair features voted per scene point) or "fpfh" (descriptors.py);
-    geometric_poses (off): with "ppf", the votes' best distinct clustered poses also become candidates
-    of each object's first episode (``ransac_batch`` of the ``4 x ransac_batch`` best, by the depth
-    fitness), as a learner's candidates would (they are not counted by the PAC bound).
+    geometric_poses (off): with "ppf", each object's second batch (its first turn of densification,
+    after the first search) is the votes' distinct clustered poses (ppf.distinct_poses, at most
+    ransac_tree.PPF_POSE_CANDIDATES = 400 per model) rendered alone, the ``ransac_batch``
+    cheapest by the depth fitness kept, as a learner's candidates would be (not counted by the
+    PAC bound).
     geometric_matches: matches kept per model from the geometric source (None: its default, 100
     for "ppf", 300 for "fpfh").
     ransac_icp: each batch's proposals are also refined by a local 6-DoF ICP against the frame

@@ -10,7 +10,8 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   the matches' noise), fits each by Kabsch, refits it on its consensus set (matches within
   ``ransac_inlier_distance``), ranks the distinct poses by consensus and renders the best
   ``4 x ransac_batch``; of those the ``ransac_batch`` cheapest by the depth-image fitness (the
-  object's C-PERCH cost alone against the frame) become candidates.
+  object's C-PERCH cost alone against the frame) become candidates. With ``cfg.geometric_poses``
+  an object's second batch is PPF's distinct voted poses instead (the same fitness filter).
 - **Search** (Alg. 4). A state is a multiset of placed candidates (or "not found"); a successor
   adds one object in one of its candidates, its edge cost the C-PERCH cost given the objects
   placed (Eq. 4.2, normalised as Sec. 4.5.3; no lazy edges: there is no ICP). The tree keeps the
@@ -27,6 +28,8 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   that they hold.
 - **Incumbents**: every episode's answer cheaper than the ones before, with the PAC bound of
   Eq. 6.1 (:func:`pac_of`).
+- **Fallback**: no complete scene in the time or expansions (status "fallback"): the cheaper, by
+  the tree's edge costs, of the greedy scene (baselines.ransac_greedy) and a depth-first dive (baselines.ransac_dive).
 """
 
 from __future__ import annotations
@@ -40,8 +43,10 @@ import numpy as np
 
 from perch_jax.errors import InputError
 from perch_jax.estimation import edge_existence
+from perch_jax.estimation.baselines import ransac_dive, ransac_greedy
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
+from perch_jax.estimation.ppf import distinct_poses
 from perch_jax.estimation.problem import Frame, auto_search_width
 from perch_jax.estimation.ransac import CandidateSource, icp_refined, pac_bound, rotation_angle
 from perch_jax.estimation.tree import State
@@ -51,7 +56,8 @@ from perch_jax.search import Limits, Successors, improved_mha_star
 __all__ = ["CandidateSource", "RansacTree", "estimate_ransac_tree", "pac_of", "rotation_angle"]  # the first and last from ransac
 
 NOT_FOUND = -1
-MAX_PPF_REFERENCES = 2000  # per model and frame (see _correspondences_of)
+MAX_PPF_REFERENCES = 2000  # per model and frame (see ppf_reference_step)
+PPF_POSE_CANDIDATES = 400  # distinct PPF poses rendered per model with cfg.geometric_poses
 
 
 @dataclasses.dataclass
@@ -223,18 +229,6 @@ def pac_of(tree: RansacTree, sources: dict) -> dict:
     }
 
 
-def greedy(tree: RansacTree) -> dict:
-    """The thesis's greedy baseline: each object at its candidate cheapest alone (a replicate
-    at the next cheapest), no search; its cost is that path's through the tree, in which a
-    placement that is pruned given the objects before it still counts its cost."""
-    gids = []
-    for m, n in tree.counts.items():
-        refs = sorted(((float(f), (m, b, i)) for b, s in enumerate(tree.sets[m]) for i, f in enumerate(s.fitness)))
-        gids += [r for _, r in refs[:n]] + [(m, NOT_FOUND, NOT_FOUND)] * max(0, n - len(refs))
-    gids = tuple(gids)
-    return {"gids": gids, "cost": sum(c for _, _, c in tree.edge_terms(gids))}
-
-
 def objects_of(tree: RansacTree, frame: Frame, gids) -> list[ObjectEstimate]:
     out = []
     for ref, terms, cost in tree.edge_terms(gids):
@@ -245,6 +239,15 @@ def objects_of(tree: RansacTree, frame: Frame, gids) -> list[ObjectEstimate]:
         yaw = math.atan2(Tt[1, 0], Tt[0, 0])
         out.append(ObjectEstimate(ref[0], P, Tt, -1, float(Tt[0, 3]), float(Tt[1, 3]), float(yaw), cost, terms, False))
     return out
+
+
+def ppf_reference_step(voxels: int) -> int:
+    """PPF's ref_step for a frame of ``voxels`` occupied scene voxels (on the model's grid): every
+    5th voxel a reference, at most MAX_PPF_REFERENCES in a large workspace (the votes grow with
+    the references, the pose clustering with their square). A budget over the frame's models
+    (1000 per model on the 8-model LM-O frame) cut its set-up from 37 to 28 s but left 1 RANSAC
+    candidate where 2000 gave 5, and no object found (BENCHMARKS.md, "PPF's distinct poses")."""
+    return max(5, math.ceil(voxels / MAX_PPF_REFERENCES))
 
 
 def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng) -> tuple[dict, dict]:
@@ -263,10 +266,8 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
             return {name: descriptors.geometric(m, pts, rng=rng, **many) for name, m in frame.unique.items()}, {}
         out, poses = {}, {}
         for name, m in frame.unique.items():
-            # a large workspace: every k-th scene voxel a reference, at most MAX_PPF_REFERENCES
-            # (the votes and the pose clustering grow with the references, the latter squared)
             n = len(descriptors.voxel_down(pts, ppf.PPF_VOXEL * m.diameter))
-            step = max(5, math.ceil(n / MAX_PPF_REFERENCES))
+            step = ppf_reference_step(n)
             out[name], poses[name], _ = ppf.ppf_with_poses(m, pts, ref_step=step, rng=rng, **many)
         return out, poses
     items = correspondences.values() if isinstance(correspondences, dict) else correspondences
@@ -314,14 +315,26 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
     if not sources and not candidates:
         raise InputError("correspondences", "give correspondences or candidate poses for at least one model")
 
+    pending: set = set()  # models whose PPF poses wait for their turn (after the first batches)
+
     def densify(model: str) -> int:
         src = sources.get(model)
         if src is None:
             return 0
-        P = src.propose(4 * cfg.ransac_batch)
-        if cfg.ransac_icp and len(P):  # each proposal and its ICP-refined pose compete by fitness
-            P = np.concatenate([P, icp_refined(frame.scorer, scene, model, P, frame.T_ct, frame.unique[model].diameter)])
-        cs = tree.add(model, P, "ransac", keep=cfg.ransac_batch)
+        if model in pending:
+            # its second batch: the votes' distinct poses (a learner's candidates, not counted by
+            # Eq. 6.1) rendered alone, the ransac_batch cheapest kept; after the first search, so
+            # that a frame of many models has an answer from the RANSAC candidates first
+            pending.discard(model)
+            m = frame.unique[model]
+            P = voted[model][distinct_poses(voted[model], m.mesh.bounding_box.centroid, m.diameter, limit=PPF_POSE_CANDIDATES)]
+            P = np.array([p for p in P if src.is_new(p, [])]).reshape(-1, 4, 4)
+            cs = tree.add(model, P, "ppf", keep=cfg.ransac_batch)
+        else:
+            P = src.propose(4 * cfg.ransac_batch)
+            if cfg.ransac_icp and len(P):  # each proposal and its ICP-refined pose compete by fitness
+                P = np.concatenate([P, icp_refined(frame.scorer, scene, model, P, frame.T_ct, frame.unique[model].diameter)])
+            cs = tree.add(model, P, "ransac", keep=cfg.ransac_batch)
         if cs is None:
             return 0
         src.keep(cs.poses)
@@ -329,17 +342,8 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
 
     for model in counts:
         densify(model)
-        if cfg.geometric_poses and model in voted:
-            # the votes' best distinct poses, a learner's candidates (not counted by Eq. 6.1)
-            src, fresh = sources[model], []
-            for p in voted[model][: 40 * cfg.ransac_batch]:
-                if src.is_new(p, fresh):
-                    fresh.append(p)
-                    if len(fresh) >= 4 * cfg.ransac_batch:
-                        break
-            cs = tree.add(model, np.array(fresh).reshape(-1, 4, 4), "ppf", keep=cfg.ransac_batch)
-            if cs is not None:
-                src.keep(cs.poses)
+    if cfg.geometric_poses:
+        pending.update(voted)
     setup_seconds = time.perf_counter() - t0
     say(f"RANSAC-Tree: {sum(tree.n_candidates(m) for m in counts)} candidates of {len(counts)} models [{setup_seconds:.1f} s]")
 
@@ -348,7 +352,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
     max_ep = cfg.ransac_episodes if cfg.ransac_episodes is not None else (None if (deadline or left) else 3 * len(order))
     turn, stale = 0, 0
     if cfg.method == "ransac-greedy":
-        best = dict(greedy(tree), status="solved", bound=math.inf, lower_bound=0.0)
+        best = dict(ransac_greedy(tree), status="solved", bound=math.inf, lower_bound=0.0)
     memory = edge_existence.Memory()
     while cfg.method != "ransac-greedy":
         if cfg.edge_search == "mha":
@@ -404,8 +408,9 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         if stale >= 2 * len(order):  # two rounds in which RANSAC gave no new candidate for any object
             break
         w = max(1.0, w - cfg.w_decrement)
-    if best is None:  # no complete scene in time: the greedy one
-        best = dict(greedy(tree), status="fallback", bound=math.inf, lower_bound=0.0)
+    if best is None:  # no complete scene in time: the cheaper of the greedy scene and a dive
+        alt = min(ransac_greedy(tree), ransac_dive(tree), key=lambda b: b["cost"])
+        best = dict(alt, status="fallback", bound=math.inf, lower_bound=0.0)
     gids = best["gids"]
     objs = objects_of(tree, frame, gids)
     ev = frame.scorer.evaluate(scene, [Placement.of(o.model, o.pose) for o in objs])

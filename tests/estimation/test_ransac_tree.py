@@ -13,6 +13,7 @@ import pytest
 from perch_jax.data import metrics as M
 from perch_jax.data.bop import BopDataset
 from perch_jax.errors import InputError
+from perch_jax.estimation.baselines import ransac_dive, ransac_greedy
 from perch_jax.estimation.config import EstimatorConfig
 from perch_jax.estimation.correspondences import drawn_from_truth
 from perch_jax.estimation.estimator import estimate
@@ -135,6 +136,41 @@ def test_the_search_returns_the_shortest_path_of_the_tree_networkx_finds(stacked
         best = nx.shortest_path_length(G, tree.start, "goal", weight="weight")
         assert res.status == "solved" and res.bound == 1.0
         assert res.cost == pytest.approx(best, abs=1e-9), (contact, res.cost, best)
+        # the fallback's two complete scenes: paths of the same tree, costed by its edges
+        for alt in (ransac_dive(tree), ransac_greedy(tree)):
+            assert tree.is_goal(RT.State(alt["gids"])) and alt["cost"] >= best - 1e-9
+            assert alt["cost"] == pytest.approx(sum(c for _, _, c in tree.edge_terms(alt["gids"])), abs=1e-9)
+        # a dive step is the cheapest edge out of its state in the enumerated graph
+        s = tree.start
+        for ref in ransac_dive(tree)["gids"]:
+            nxt = RT.State(s.gids + (ref,))
+            assert G[s][nxt]["weight"] == pytest.approx(min(G[s][c]["weight"] for c in G.successors(s)), abs=1e-12)
+            s = nxt
+
+
+def test_no_complete_scene_in_the_budget_falls_back_to_the_cheaper_of_greedy_and_dive(stacked):
+    """One expansion cannot reach a goal: the answer is the fallback, the cheaper of the greedy
+    scene (each object at its candidate cheapest alone) and the depth-first dive, reproducibly."""
+    from perch_jax.estimation import ransac_tree as RT
+
+    ds, gts, models = stacked
+    corr = _drawn(ds, gts, models, seed=2)
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, max_expansions=1, ransac_trials=100)
+    trees = []
+    orig = RT.RansacTree.__init__
+
+    def spy(self, *a, **k):
+        orig(self, *a, **k)
+        trees.append(self)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(RT.RansacTree, "__init__", spy)
+        res = estimate(ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg, correspondences=corr, camera_from_table=ds.table(1, 0))
+    tree = trees[0]
+    assert res.status == "fallback" and res.bound == float("inf") and len(res.stats["episodes"]) == 1
+    want = min(ransac_greedy(tree)["cost"], ransac_dive(tree)["cost"])
+    assert res.cost == pytest.approx(want, abs=1e-9)
+    assert len(res.objects) == len(gts) - len(res.stats["not_found"])
 
 
 def test_same_seed_same_answer_and_clear_errors(stacked):
@@ -173,6 +209,31 @@ def test_without_correspondences_the_geometric_matches_are_used(stacked):
     assert set(st["matches"]) == {m.name for m in objs} and all(3 <= n <= 100 for n in st["matches"].values())
     assert st["pac"]["estimated"] is True and all(0 <= r <= 1 for r in st["pac"]["inlier_ratios"].values())
     assert min(_errors(gts, models, res).values()) < 0.1
+    # geometric_poses: each model's second batch (its turn after the first search) is the votes'
+    # distinct poses rendered, the ransac_batch cheapest alone kept, no two of them one pose by
+    # distinct_poses' relation
+    from perch_jax.estimation import ransac_tree as RT
+    from perch_jax.estimation.ppf import distinct_poses
+
+    trees = []
+    orig = RT.RansacTree.__init__
+
+    def spy(self, *a, **k):
+        orig(self, *a, **k)
+        trees.append(self)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(RT.RansacTree, "__init__", spy)
+        cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=1 + len(objs), geometric_poses=True)
+        res2 = estimate(ds.observation(1, 0), objs, cfg, camera_from_table=ds.table(1, 0))
+    for m in objs:
+        sets = trees[0].sets[m.name]
+        got = [cs for cs in sets if cs.source == "ppf"]
+        assert len(got) == 1 and sets[0].source == "ransac" and sets[1] is got[0]
+        assert 1 <= len(got[0].poses) <= cfg.ransac_batch
+        P = got[0].poses
+        assert len(distinct_poses(P, m.mesh.bounding_box.centroid, m.diameter)) == len(P)
+    assert min(_errors(gts, models, res2).values()) < 0.1
     with pytest.raises(InputError, match="geometric"):
         EstimatorConfig(method="ransac-tree", geometric="sift").validate()
 
