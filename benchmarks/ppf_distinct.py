@@ -6,7 +6,7 @@ DIR: the stacked benchmark's scenes (benchmarks/stacked.py). Per target (scene:o
 the frame's object points as RANSAC-Tree runs it (the table from the generator, references
 strided as ransac_tree._correspondences_of does), then: how many of the 100 best matches are
 within 1.5 cm of the truth; the first of the voted poses within ADD-S 0.1 d; the distinct poses
-(ppf.distinct_poses) rendered alone, and for N = 40, 100, 200, 400 the rank by fitness (the
+(ransac.distinct_poses) rendered alone, and for N = 40, 100, 200, 400 the rank by fitness (the
 object's C-PERCH cost alone) of the first right one among the first N distinct. The default
 targets are the 18 of the 2026-12-18 12:57 run (`geometric_poses`, 30 s) missed without a
 candidate within 0.1 d; ``--found 1,3`` lists every target of those scenes instead.
@@ -23,7 +23,7 @@ import numpy as np
 from perch_jax.data import metrics as M
 from perch_jax.data.bop import BopDataset
 from perch_jax.data.evaluate import model_points
-from perch_jax.estimation import descriptors, ppf, problem
+from perch_jax.estimation import descriptors, ppf, problem, ransac
 from perch_jax.estimation.config import EstimatorConfig
 from perch_jax.estimation.problem import auto_search_width
 from perch_jax.estimation.ransac_tree import RansacTree, ppf_reference_step
@@ -58,7 +58,7 @@ def main(argv=None) -> int:
         mp = model_points(m)
         e_all = np.array([M.adds(mp, p, g.pose) / m.diameter for p in T])
         first = int(np.argmax(e_all < 0.1)) if (e_all < 0.1).any() else None
-        P = T[ppf.distinct_poses(T, m.mesh.bounding_box.centroid, m.diameter, limit=400)]
+        P = T[ransac.distinct_poses(T, m.mesh.bounding_box.centroid, m.diameter, limit=400)]
         width = auto_search_width(cam, list(fr.unique.values()), depth, cfg.scoring_width)
         scene = fr.scorer.add_scene(fr.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width if width is None else width)
         tree = RansacTree(fr.scorer, scene, Counter(x.name for x in fr.models), cfg, fr.scorer.scene(scene).n_observed)

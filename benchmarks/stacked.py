@@ -1,7 +1,7 @@
 """RANSAC-Tree on stacked 6-DoF scenes (issue 13's bar): recall, the greedy baseline, the PAC bound.
 
     python benchmarks/stacked.py --bop DIR [--scenes 30] [--source drawn|ppf|fpfh] [--time-limit 60]
-        [--inliers 0.5] [--matches 60] [--config JSON] [--no-greedy] [--diagnose] [--json out.json]
+        [--inliers 0.5] [--matches 60] [--config JSON] [--no-greedy] [--diagnose] [--only 3,24] [--json out.json]
 
 DIR is a BOP folder of ``perch-jax synth --scene stacked`` (it is generated there when absent:
 ``--generate N`` scenes, seed 11, 3-5 YCB-V objects, 0-2 clutter, no walls). Per scene both
@@ -118,6 +118,7 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default="{}", help="JSON of EstimatorConfig fields for both methods")
     ap.add_argument("--no-greedy", action="store_true")
     ap.add_argument("--diagnose", action="store_true", help="per missed object: had the tree a candidate within 0.1 d?")
+    ap.add_argument("--only", help="comma-separated scene ids to estimate (the draws of the others still made, so each scene's are the full run's)")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     root = pathlib.Path(args.bop)
@@ -135,6 +136,8 @@ def main(argv=None) -> int:
         gts = ds.ground_truth(s, 0)
         models = {g.obj_id: ds.load_model(g.obj_id) for g in gts}
         corr = correspondences(args.source, ds, s, gts, models, args, rng)
+        if args.only and s not in {int(x) for x in args.only.split(",")}:
+            continue
         objs = [models[g.obj_id] for g in gts]
         row = {"scene": s, "visible": [g.visib_fract for g in gts], "models": [models[g.obj_id].name for g in gts]}
         for method in ("ransac-tree",) + (() if args.no_greedy else ("ransac-greedy",)):

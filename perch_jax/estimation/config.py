@@ -107,7 +107,7 @@ class EstimatorConfig:
     reached, is reproducible); geometric: the correspondence source when none are given,
     "ppf" (point pair features voted per scene point) or "fpfh" (descriptors.py);
     geometric_poses (off): with "ppf", each object's second batch (its first turn of densification,
-    after the first search) is the votes' distinct clustered poses (ppf.distinct_poses, at most
+    after the first search) is the votes' distinct clustered poses (ransac.distinct_poses, at most
     ransac_tree.PPF_POSE_CANDIDATES = 400 per model) rendered alone, the ``ransac_batch``
     cheapest by the depth fitness kept, as a learner's candidates would be (not counted by the
     PAC bound).

@@ -49,7 +49,7 @@ from perch_jax.estimation.descriptors import _cloud, _diameter_of, _dot, _mesh_k
 
 log = logging.getLogger("perch_jax.estimation.ppf")
 
-__all__ = ["PPFModel", "distinct_poses", "ppf", "ppf_feature", "ppf_model", "ppf_poses", "ppf_with_poses"]
+__all__ = ["PPFModel", "ppf", "ppf_feature", "ppf_model", "ppf_poses", "ppf_with_poses"]
 
 _PPF_CACHE: dict = {}  # model side of ppf(), per (mesh, voxel, angle_bins, ...): see ppf_model
 PPF_VOXEL = 0.04  # default grid of ppf(), in model diameters (see the module docstring)
@@ -439,38 +439,3 @@ def ppf_with_poses(
         raise InputError("scene_points", f"only {len(mp)} scene references got votes; need at least 3")
     k = int(max_matches)
     return Correspondences(model.name, mp[:k].astype(np.float64), sp[:k].astype(np.float64), None, "ppf"), T, score
-
-
-def distinct_poses(
-    poses: np.ndarray, centre, diameter: float, *, limit: int | None = None, cluster: tuple[float, float] = (0.05, 20.0)
-) -> np.ndarray:
-    """(K,) int64 indices into ``poses`` (R, 4, 4) camera-from-model, ranked best first (as
-    :func:`ppf_poses` returns them): greedy non-maximum suppression in that order, a pose kept
-    unless an earlier kept one puts the model point ``centre`` (3,) (m, model frame) within
-    cluster[0] ``diameter`` of where it does and turns it by at most cluster[1] degrees (the
-    relation of ppf_poses' clustering); at most ``limit`` (None: all distinct ones).
-
-    The votes rank whole clusters of references, so the best poses are mostly a few large
-    surfaces': of 18 objects of the stacked benchmark whose 100 best matches held no right one, 8
-    had a right pose among the first 200 voted (ranks 40-197), and rendering 400 distinct poses
-    put a right one among the 10 cheapest alone for 7 (BENCHMARKS.md, "PPF's distinct poses")."""
-    T = np.asarray(poses, np.float64).reshape(-1, 4, 4)
-    if limit is not None and limit < 1:
-        raise InputError("limit", f"must be at least 1 or None, got {limit}")
-    n = len(T)
-    cen = T[:, :3, :3] @ np.asarray(centre, np.float64) + T[:, :3, 3]
-    cos_max = 1.0 + 2.0 * np.cos(np.radians(float(cluster[1])))
-    kept: list[int] = []
-    free = np.ones(n, bool)
-    for k in range(n):
-        if not free[k]:
-            continue
-        kept.append(k)
-        if limit is not None and len(kept) >= limit:
-            break
-        rest = slice(k + 1, n)
-        d = cen[rest] - cen[k]
-        near = _dot(d, d) < (float(cluster[0]) * diameter) ** 2
-        near &= np.einsum("nij,ij->n", T[rest, :3, :3], T[k, :3, :3]) > cos_max
-        free[rest] &= ~near
-    return np.asarray(kept, np.int64)

@@ -46,9 +46,8 @@ from perch_jax.estimation import edge_existence
 from perch_jax.estimation.baselines import ransac_dive, ransac_greedy
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
-from perch_jax.estimation.ppf import distinct_poses
 from perch_jax.estimation.problem import Frame, auto_search_width
-from perch_jax.estimation.ransac import CandidateSource, icp_refined, pac_bound, rotation_angle
+from perch_jax.estimation.ransac import CandidateSource, distinct_poses, icp_refined, pac_bound, rotation_angle
 from perch_jax.estimation.tree import State
 from perch_jax.scoring.scorer import Placement, Scorer, edge_cost
 from perch_jax.search import Limits, Successors, improved_mha_star

@@ -96,3 +96,36 @@ def test_given_correspondences_are_checked():
     assert len(c) == 3 and c.source == "keypoints"
     np.testing.assert_allclose(c.scene_points[0], [0.0, 0.0, 0.8])
     np.testing.assert_allclose(c.scene_points[1], [(10 - 32) / 500 * 0.8, (5 - 24) / 500 * 0.8, 0.8])
+
+
+def test_distinct_poses_is_greedy_suppression_in_rank_order():
+    """distinct_poses against a loop written from its definition (scipy's rotation angles):
+    scanning in rank order, a pose is kept unless an earlier kept pose puts the centre within
+    0.05 d of it and turns by at most 20 degrees; ``limit`` keeps the first ones. The poses are
+    clusters around a few centres with spread on both sides of the thresholds."""
+    from perch_jax.estimation.ransac import distinct_poses
+
+    rng = np.random.default_rng(3)
+    d, centre = 0.2, np.array([0.01, -0.02, 0.03])
+    T = np.tile(np.eye(4), (300, 1, 1))
+    base = Rotation.random(4, random_state=1)
+    k = rng.integers(0, 4, 300)
+    T[:, :3, :3] = (base[k] * Rotation.from_rotvec(rng.normal(0, np.radians(12), (300, 3)))).as_matrix()
+    T[:, :3, 3] = rng.integers(0, 3, (300, 1)) * 0.05 + rng.normal(0, 0.006, (300, 3))
+
+    def near(a, b):
+        ca, cb = T[a, :3, :3] @ centre + T[a, :3, 3], T[b, :3, :3] @ centre + T[b, :3, 3]
+        turn = np.degrees(Rotation.from_matrix(T[a, :3, :3].T @ T[b, :3, :3]).magnitude())
+        return np.linalg.norm(ca - cb) < 0.05 * d and turn <= 20.0
+
+    kept = []
+    for i in range(len(T)):
+        if not any(near(j, i) for j in kept):
+            kept.append(i)
+    got = distinct_poses(T, centre, d)
+    assert 10 < len(kept) < 250  # the data straddles the thresholds
+    np.testing.assert_array_equal(got, kept)
+    np.testing.assert_array_equal(distinct_poses(T, centre, d, limit=7), kept[:7])
+    with pytest.raises(InputError) as e:
+        distinct_poses(T, centre, d, limit=0)
+    assert e.value.field == "limit"

@@ -213,7 +213,7 @@ def test_without_correspondences_the_geometric_matches_are_used(stacked):
     # distinct poses rendered, the ransac_batch cheapest alone kept, no two of them one pose by
     # distinct_poses' relation
     from perch_jax.estimation import ransac_tree as RT
-    from perch_jax.estimation.ppf import distinct_poses
+    from perch_jax.estimation.ransac import distinct_poses
 
     trees = []
     orig = RT.RansacTree.__init__
