@@ -177,7 +177,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             raise InputError("units", f'must be "m", "mm" or "auto", got {units!r}')
         if render_faces.strip().lower() == "none":
             faces = None
-        elif render_faces.strip().isdigit():
+        elif render_faces.strip().isascii() and render_faces.strip().isdigit():  # not "³": int() refuses it
             faces = int(render_faces)
         else:
             raise InputError("render_faces", f'must be a whole number or "none", got {render_faces!r}')

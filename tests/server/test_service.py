@@ -105,6 +105,10 @@ def test_bad_input_is_a_4xx_naming_the_field(server, bop, uploaded):
             assert r.status_code == status, r.text
             assert r.json()["field"].startswith(field), r.json()
 
+        mi = bop.model_info(bop.ground_truth(1, 0)[0].obj_id)
+        for faces in ("\u00b3", "12a", "-5"):  # a superscript 3 is a digit to str.isdigit, not to int()
+            r = c.post("/v1/models", files={"file": (mi.path.name, mi.path.read_bytes())}, data={"render_faces": faces})
+            err(r, 422, "render_faces")
         wrong = dict(frame, intrinsics=dict(frame["intrinsics"], width=200))
         err(c.post("/v1/scenes", json=wrong), 422, "frame.intrinsics")  # principal point outside a 200 px image
         small = dict(frame, intrinsics=dict(frame["intrinsics"], width=320, cx=160.0))
