@@ -118,7 +118,9 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default="{}", help="JSON of EstimatorConfig fields for both methods")
     ap.add_argument("--no-greedy", action="store_true")
     ap.add_argument("--diagnose", action="store_true", help="per missed object: had the tree a candidate within 0.1 d?")
-    ap.add_argument("--only", help="comma-separated scene ids to estimate (the draws of the others still made, so each scene's are the full run's)")
+    ap.add_argument(
+        "--only", help="comma-separated scene ids to estimate (the draws of the others still made, so each scene's are the full run's)"
+    )
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     root = pathlib.Path(args.bop)
