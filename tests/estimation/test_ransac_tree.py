@@ -53,6 +53,23 @@ def _drawn(ds, gts, models, seed=0, ratio=0.5, n=60):
     ]
 
 
+def _estimate_with_tree(ds, objs, cfg, **kw):
+    """estimate() on the fixture's frame, and the RansacTree it built (to read its candidates)."""
+    from perch_jax.estimation import ransac_tree as RT
+
+    trees = []
+    orig = RT.RansacTree.__init__
+
+    def spy(self, *a, **k):
+        orig(self, *a, **k)
+        trees.append(self)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(RT.RansacTree, "__init__", spy)
+        res = estimate(ds.observation(1, 0), objs, cfg, camera_from_table=ds.table(1, 0), **kw)
+    return res, trees[0]
+
+
 def _errors(gts, models, res) -> dict:
     out = {}
     for g in gts:
@@ -107,19 +124,7 @@ def test_the_search_returns_the_shortest_path_of_the_tree_networkx_finds(stacked
         cfg = EstimatorConfig(
             method="ransac-tree", w=1.0, time_limit=None, ransac_episodes=1, ransac_batch=3, ransac_trials=100, contact=contact
         )
-        trees = []
-        orig = RT.RansacTree.__init__
-
-        def spy(self, *a, orig=orig, trees=trees, **k):
-            orig(self, *a, **k)
-            trees.append(self)
-
-        with pytest.MonkeyPatch.context() as mp:
-            mp.setattr(RT.RansacTree, "__init__", spy)
-            res = estimate(
-                ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg, correspondences=corr, camera_from_table=ds.table(1, 0)
-            )
-        tree = trees[0]
+        res, tree = _estimate_with_tree(ds, [models[g.obj_id] for g in gts], cfg, correspondences=corr)
         G, todo, seen = nx.DiGraph(), [tree.start], {tree.start}
         while todo:
             s = todo.pop()
@@ -151,22 +156,11 @@ def test_the_search_returns_the_shortest_path_of_the_tree_networkx_finds(stacked
 def test_no_complete_scene_in_the_budget_falls_back_to_the_cheaper_of_greedy_and_dive(stacked):
     """One expansion cannot reach a goal: the answer is the fallback, the cheaper of the greedy
     scene (each object at its candidate cheapest alone) and the depth-first dive, reproducibly."""
-    from perch_jax.estimation import ransac_tree as RT
 
     ds, gts, models = stacked
     corr = _drawn(ds, gts, models, seed=2)
     cfg = EstimatorConfig(method="ransac-tree", time_limit=None, max_expansions=1, ransac_trials=100)
-    trees = []
-    orig = RT.RansacTree.__init__
-
-    def spy(self, *a, **k):
-        orig(self, *a, **k)
-        trees.append(self)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(RT.RansacTree, "__init__", spy)
-        res = estimate(ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg, correspondences=corr, camera_from_table=ds.table(1, 0))
-    tree = trees[0]
+    res, tree = _estimate_with_tree(ds, [models[g.obj_id] for g in gts], cfg, correspondences=corr)
     assert res.status == "fallback" and res.bound == float("inf") and len(res.stats["episodes"]) == 1
     want = min(ransac_greedy(tree)["cost"], ransac_dive(tree)["cost"])
     assert res.cost == pytest.approx(want, abs=1e-9)
@@ -212,22 +206,12 @@ def test_without_correspondences_the_geometric_matches_are_used(stacked):
     # geometric_poses: each model's second batch (its turn after the first search) is the votes'
     # distinct poses rendered, the ransac_batch cheapest alone kept, no two of them one pose by
     # distinct_poses' relation
-    from perch_jax.estimation import ransac_tree as RT
     from perch_jax.estimation.ransac import distinct_poses
 
-    trees = []
-    orig = RT.RansacTree.__init__
-
-    def spy(self, *a, **k):
-        orig(self, *a, **k)
-        trees.append(self)
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(RT.RansacTree, "__init__", spy)
-        cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=1 + len(objs), geometric_poses=True)
-        res2 = estimate(ds.observation(1, 0), objs, cfg, camera_from_table=ds.table(1, 0))
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=1 + len(objs), geometric_poses=True)
+    res2, tree = _estimate_with_tree(ds, objs, cfg)
     for m in objs:
-        sets = trees[0].sets[m.name]
+        sets = tree.sets[m.name]
         got = [cs for cs in sets if cs.source == "ppf"]
         assert len(got) == 1 and sets[0].source == "ransac" and sets[1] is got[0]
         assert 1 <= len(got[0].poses) <= cfg.ransac_batch
