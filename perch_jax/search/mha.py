@@ -104,7 +104,7 @@ def mha_star(problem, h, hs, *, w1: float = 1.0, w2: float = 1.0, limits: Limits
             return finish(st, G, inc, stats, clock, w1 * w2, lower)
         for i in range(1, n + 1):
             mk0 = opens[0].min_key()
-            if mk0 is None:
+            if mk0 is None or (i > 1 and clock.status(stats)):  # a limit holds per expansion
                 break
             mki = opens[i].min_key()
             if mki is not None and mki[0] <= w2 * mk0[0]:
@@ -252,10 +252,12 @@ def improved_mha_star(
         if hs:
             admit()
             for i in range(len(hs)):
+                if i > 0 and clock.status(stats):  # a limit holds per expansion, not per round
+                    break
                 s = best_of(i)
                 if s is not None:
                     expand(s, anchor=False)
-            if term() or len(open_) == 0:
+            if term() or len(open_) == 0 or clock.status(stats):
                 continue
         s = open_.top()
         if s is not None:
