@@ -102,12 +102,13 @@ class EstimatorConfig:
     triplets drawn per batch; ransac_inlier_distance: a match agrees with a pose within this (m);
     ransac_episodes: the most episodes (None: until the time limit, or until two rounds in which
     RANSAC gave no new candidate for any object; with no limit at all, 3 per object); w_decrement: w falls by this per episode
-    (at least 1); contact: the thesis's DAG variant (a new object may hide placed ones), else
+    (at least 1; once there is an answer an episode has half the time and expansions left, and
+    one that runs out of them raises w by this, at most w); contact: the thesis's DAG variant (a new object may hide placed ones), else
     the monotone tree; seed: the random draws (a run with the same seed, and no time limit
     reached, is reproducible); geometric: the correspondence source when none are given,
     "ppf" (point pair features voted per scene point) or "fpfh" (descriptors.py);
     geometric_poses (off): with "ppf", each object's second batch (its first turn of densification,
-    after the first search) is the votes' distinct clustered poses (ransac.distinct_poses, at most
+    after the first search) also holds the votes' distinct clustered poses (ransac.distinct_poses, at most
     ransac_tree.PPF_POSE_CANDIDATES = 400 per model) rendered alone, the ``ransac_batch``
     cheapest by the depth fitness kept, as a learner's candidates would be (not counted by the
     PAC bound).

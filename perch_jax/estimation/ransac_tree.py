@@ -11,7 +11,7 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   ``ransac_inlier_distance``), ranks the distinct poses by consensus and renders the best
   ``4 x ransac_batch``; of those the ``ransac_batch`` cheapest by the depth-image fitness (the
   object's C-PERCH cost alone against the frame) become candidates. With ``cfg.geometric_poses``
-  an object's second batch is PPF's distinct voted poses instead (the same fitness filter).
+  an object's second batch also holds PPF's distinct voted poses (the same fitness filter).
 - **Search** (Alg. 4). A state is a multiset of placed candidates (or "not found"); a successor
   adds one object in one of its candidates, its edge cost the C-PERCH cost given the objects
   placed (Eq. 4.2, normalised as Sec. 4.5.3; no lazy edges: there is no ICP). The tree keeps the
@@ -21,7 +21,8 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   it stands, every edge cost scored before memoised (the thesis re-opens the expanded states;
   re-searching with the memo costs the same edges once and finds the same paths), then adds a
   batch of candidates for the next object (round robin) and lowers w by ``cfg.w_decrement``
-  (at least 1).
+  (at least 1). Once there is an answer, an episode has half the time and expansions left; one
+  that runs out of them raises w by ``w_decrement`` (at most ``cfg.w``) for the next.
   With ``cfg.edge_search`` "aee" or "lazy-wa" an episode is instead ESP* + AEE* (or Lazy WA*)
   on the tree read as a graph of probabilistic edges (:mod:`perch_jax.estimation.edge_existence`):
   edges at their cost alone, scored given the placed objects only where the search must know
@@ -67,7 +68,7 @@ class CandidateSet:
     cid: str
     poses: np.ndarray
     fitness: np.ndarray
-    source: str  # "ransac" or "given"
+    source: str  # "ransac", "ppf" (cfg.geometric_poses) or "given"
 
 
 class RansacTree:
@@ -320,24 +321,28 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         src = sources.get(model)
         if src is None:
             return 0
+        added = 0
         if model in pending:
-            # its second batch: the votes' distinct poses (a learner's candidates, not counted by
-            # Eq. 6.1) rendered alone, the ransac_batch cheapest kept; after the first search, so
-            # that a frame of many models has an answer from the RANSAC candidates first
+            # with its first RANSAC densification, not instead of it: the votes' distinct poses (a
+            # learner's candidates, not counted by Eq. 6.1) rendered alone, the ransac_batch
+            # cheapest kept; after the first search, so that a frame of many models has an answer
+            # from the RANSAC candidates first
             pending.discard(model)
             m = frame.unique[model]
             P = voted[model][distinct_poses(voted[model], m.mesh.bounding_box.centroid, m.diameter, limit=PPF_POSE_CANDIDATES)]
             P = np.array([p for p in P if src.is_new(p, [])]).reshape(-1, 4, 4)
             cs = tree.add(model, P, "ppf", keep=cfg.ransac_batch)
-        else:
-            P = src.propose(4 * cfg.ransac_batch)
-            if cfg.ransac_icp and len(P):  # each proposal and its ICP-refined pose compete by fitness
-                P = np.concatenate([P, icp_refined(frame.scorer, scene, model, P, frame.T_ct, frame.unique[model].diameter)])
-            cs = tree.add(model, P, "ransac", keep=cfg.ransac_batch)
+            if cs is not None:
+                src.keep(cs.poses)
+                added = len(cs.poses)
+        P = src.propose(4 * cfg.ransac_batch)
+        if cfg.ransac_icp and len(P):  # each proposal and its ICP-refined pose compete by fitness
+            P = np.concatenate([P, icp_refined(frame.scorer, scene, model, P, frame.T_ct, frame.unique[model].diameter)])
+        cs = tree.add(model, P, "ransac", keep=cfg.ransac_batch)
         if cs is None:
-            return 0
+            return added
         src.keep(cs.poses)
-        return len(cs.poses)
+        return added + len(cs.poses)
 
     for model in counts:
         densify(model)
@@ -354,14 +359,20 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         best = dict(ransac_greedy(tree), status="solved", bound=math.inf, lower_bound=0.0)
     memory = edge_existence.Memory()
     while cfg.method != "ransac-greedy":
+        # an episode's time and expansions: all that is left until there is an answer, then half,
+        # so that an improving search at low w cannot starve the densification after it
+        until, budget = deadline, left
+        if best is not None:
+            until = None if deadline is None else time.perf_counter() + max(0.0, deadline - time.perf_counter()) / 2
+            budget = None if left is None else max(1, left // 2)
         if cfg.edge_search == "mha":
-            t = None if deadline is None else max(0.0, deadline - time.perf_counter())
+            t = None if until is None else max(0.0, until - time.perf_counter())
             res = improved_mha_star(
-                tree, None, [tree.h_depth, tree.h_overlap], w=w, variant="focal", limits=Limits(time=t, expansions=left)
+                tree, None, [tree.h_depth, tree.h_overlap], w=w, variant="focal", limits=Limits(time=t, expansions=budget)
             )
             gids, expanded, extra = (res.goal.gids if res.goal is not None else None), res.stats.expanded, {}
         else:  # ESP* + AEE* or Lazy WA* on the edges' existence (w unused: both exact on the lazy costs)
-            res = edge_existence.search(tree, cfg.edge_search, memory, deadline=deadline, max_expansions=left)
+            res = edge_existence.search(tree, cfg.edge_search, memory, deadline=until, max_expansions=budget)
             gids, expanded, extra = res.gids, res.expanded, {"lazy_cost": res.lazy, "evaluations": res.evaluations, "batches": res.batches}
         pac = pac_of(tree, sources)
         ep = {
@@ -406,7 +417,10 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         stale = 0 if added else stale + 1
         if stale >= 2 * len(order):  # two rounds in which RANSAC gave no new candidate for any object
             break
-        w = max(1.0, w - cfg.w_decrement)
+        if res.status in ("time_limit", "expansion_limit"):  # its half ran out at this w: the next higher
+            w = min(cfg.w, w + cfg.w_decrement)
+        else:
+            w = max(1.0, w - cfg.w_decrement)
     if best is None:  # no complete scene in time: the cheaper of the greedy scene and a dive
         alt = min(ransac_greedy(tree), ransac_dive(tree), key=lambda b: b["cost"])
         best = dict(alt, status="fallback", bound=math.inf, lower_bound=0.0)

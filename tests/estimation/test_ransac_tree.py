@@ -167,6 +167,33 @@ def test_no_complete_scene_in_the_budget_falls_back_to_the_cheaper_of_greedy_and
     assert len(res.objects) == len(gts) - len(res.stats["not_found"])
 
 
+def test_once_answered_an_episode_has_half_the_budget_left_and_a_cut_one_raises_w(stacked):
+    """An expansion budget: the first episode may spend it all; once there is an answer each
+    episode gets at most half of what is left (so densification goes on), and one that runs out
+    of its half is followed by w + w_decrement (at most cfg.w), a finished one by w - w_decrement
+    (at least 1). The budget is never overspent; the rule is exercised (an episode is cut)."""
+    import math
+
+    ds, gts, models = stacked
+    corr = _drawn(ds, gts, models, seed=2)
+    budget = 12  # the episodes of this scene take 4-6 expansions each
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, max_expansions=budget, ransac_trials=100)
+    res = estimate(ds.observation(1, 0), [models[g.obj_id] for g in gts], cfg, correspondences=corr, camera_from_table=ds.table(1, 0))
+    eps = res.stats["episodes"]
+    left, answered = budget, False
+    for k, e in enumerate(eps):
+        if answered:
+            assert e["expanded"] <= max(1, left // 2), [(e["w"], e["status"], e["expanded"]) for e in eps]
+        if k + 1 < len(eps):
+            cut = e["status"] == "expansion_limit"
+            want = min(cfg.w, e["w"] + cfg.w_decrement) if cut else max(1.0, e["w"] - cfg.w_decrement)
+            assert eps[k + 1]["w"] == want, k
+        left -= e["expanded"]
+        answered = answered or math.isfinite(e["cost"])
+    assert left >= 0 and answered
+    assert any(e["status"] == "expansion_limit" for e in eps[:-1]), [(e["w"], e["status"], e["expanded"], e["cost"]) for e in eps]
+
+
 def test_same_seed_same_answer_and_clear_errors(stacked):
     ds, gts, models = stacked
     corr = _drawn(ds, gts, models, seed=3)
@@ -203,9 +230,9 @@ def test_without_correspondences_the_geometric_matches_are_used(stacked):
     assert set(st["matches"]) == {m.name for m in objs} and all(3 <= n <= 100 for n in st["matches"].values())
     assert st["pac"]["estimated"] is True and all(0 <= r <= 1 for r in st["pac"]["inlier_ratios"].values())
     assert min(_errors(gts, models, res).values()) < 0.1
-    # geometric_poses: each model's second batch (its turn after the first search) is the votes'
-    # distinct poses rendered, the ransac_batch cheapest alone kept, no two of them one pose by
-    # distinct_poses' relation
+    # geometric_poses: each model's second batch (its turn after the first search) holds the
+    # votes' distinct poses rendered, the ransac_batch cheapest alone kept, no two of them one pose
+    # by distinct_poses' relation, and that turn's RANSAC draws too (two batches' trials each)
     from perch_jax.estimation.ransac import distinct_poses
 
     cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=1 + len(objs), geometric_poses=True)
@@ -217,6 +244,7 @@ def test_without_correspondences_the_geometric_matches_are_used(stacked):
         assert 1 <= len(got[0].poses) <= cfg.ransac_batch
         P = got[0].poses
         assert len(distinct_poses(P, m.mesh.bounding_box.centroid, m.diameter)) == len(P)
+        assert res2.stats["trials"][m.name] == 2 * cfg.ransac_trials
     assert min(_errors(gts, models, res2).values()) < 0.1
     with pytest.raises(InputError, match="geometric"):
         EstimatorConfig(method="ransac-tree", geometric="sift").validate()
