@@ -1,0 +1,69 @@
+"""What each model's first batches hold on one frame: RANSAC's and PPF's (``geometric_poses``).
+
+    python benchmarks/ppf_batches.py [--bop ../shared/real/lmo] [--scene 2] [--im 3]
+
+The frame's set-up as RANSAC-Tree runs it with ``geometric_poses=True`` (table found, PPF
+matches and voted poses per model), then per ground-truth object: its first RANSAC batch
+(``4 x ransac_batch`` proposals, the ``ransac_batch`` cheapest alone kept) and its PPF batch
+(the distinct voted poses, at most ``ransac_tree.PPF_POSE_CANDIDATES``, the ``ransac_batch``
+cheapest kept), each candidate's cost alone (the tree's fitness) and ADD-S / diameter to the
+truth. Candidates far from the truth but cheaper than "not found" (``null_cost``) are successors
+the search must rule out. No timing is measured beyond the set-up's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import time
+from collections import Counter
+
+import numpy as np
+
+from perch_jax.data import metrics as M
+from perch_jax.data.bop import BopDataset
+from perch_jax.data.evaluate import model_points
+from perch_jax.estimation import problem
+from perch_jax.estimation import ransac_tree as RT
+from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.ransac import CandidateSource, distinct_poses
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bop", default=str(pathlib.Path(__file__).resolve().parents[2] / "shared/real/lmo"))
+    ap.add_argument("--scene", type=int, default=2)
+    ap.add_argument("--im", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    ds = BopDataset(a.bop)
+    gts = ds.ground_truth(a.scene, a.im)
+    models = {g.obj_id: ds.load_model(g.obj_id) for g in gts}
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, geometric_poses=True, seed=a.seed)
+    t0 = time.perf_counter()
+    fr = problem.prepare(ds.observation(a.scene, a.im), [models[g.obj_id] for g in gts], cfg)
+    rng = np.random.default_rng(cfg.seed)
+    corr, voted = RT._correspondences_of(fr, None, cfg, rng)
+    print(f"set-up (table, PPF per model) {time.perf_counter() - t0:.1f} s; not found costs {cfg.null_cost}", flush=True)
+    scene = fr.scorer.add_scene(fr.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width)
+    tree = RT.RansacTree(fr.scorer, scene, Counter(m.name for m in fr.models), cfg, fr.scorer.scene(scene).n_observed)
+    for g in gts:
+        m = models[g.obj_id]
+        mp = model_points(m)
+        src = CandidateSource(corr[m.name], cfg, rng, m.diameter)
+        first = tree.add(m.name, src.propose(4 * cfg.ransac_batch), "ransac", keep=cfg.ransac_batch)
+        V = voted[m.name][distinct_poses(voted[m.name], m.mesh.bounding_box.centroid, m.diameter, limit=RT.PPF_POSE_CANDIDATES)]
+        for name, cs in (("ransac", first), ("ppf", tree.add(m.name, V, "ppf", keep=cfg.ransac_batch))):
+            if cs is None:
+                print(f"obj {g.obj_id} {name}: no candidate")
+                continue
+            e = np.array([M.adds(mp, p, g.pose) / m.diameter for p in cs.poses])
+            print(
+                f"obj {g.obj_id} {name}: {len(e)} candidates, {int((e < 0.1).sum())} within 0.1 d; "
+                f"cost alone {np.round(cs.fitness, 3).tolist()}; ADD-S/d {np.round(e, 2).tolist()}",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
