@@ -164,6 +164,18 @@ def test_no_solution_and_limits():
     C.add_weighted_edges_from([(i, i + 1, 1.0) for i in range(100)])
     res = astar(GraphProblem(C, 0, [100]), None, limits=Limits(expansions=10))
     assert res.status == "expansion_limit" and res.stats.expanded == 10 and res.cost == INF
+    # the MHA variants hold an expansion limit per expansion, though a round of theirs expands
+    # up to 1 + len(hs) states
+    rng = np.random.default_rng(3)
+    G = random_graph(rng, n=80)
+    h0, hs = heuristics(G, [79], rng)
+    for k in range(1, 13):
+        lim = Limits(expansions=k)
+        runs = {"mha": mha_star(GraphProblem(G, 0, [79]), h0, hs, w1=1.5, w2=1.5, limits=lim)}
+        for variant in ("plus", "focal", "unconstrained"):
+            runs[variant] = improved_mha_star(GraphProblem(G, 0, [79]), h0, hs, w=2.0, variant=variant, limits=lim)
+        for name, r in runs.items():
+            assert r.stats.expanded <= k, (name, k, r.stats.expanded, r.status)
 
 
 def test_anytime_incumbents_and_deterministic_ties():
