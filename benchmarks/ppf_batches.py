@@ -26,7 +26,7 @@ from perch_jax.data.evaluate import model_points
 from perch_jax.estimation import problem
 from perch_jax.estimation import ransac_tree as RT
 from perch_jax.estimation.config import EstimatorConfig
-from perch_jax.estimation.ransac import CandidateSource, distinct_poses
+from perch_jax.estimation.ransac import CandidateSource
 
 
 def main(argv=None) -> None:
@@ -52,7 +52,7 @@ def main(argv=None) -> None:
         mp = model_points(m)
         src = CandidateSource(corr[m.name], cfg, rng, m.diameter)
         first = tree.add(m.name, src.propose(4 * cfg.ransac_batch), "ransac", keep=cfg.ransac_batch)
-        V = voted[m.name][distinct_poses(voted[m.name], m.mesh.bounding_box.centroid, m.diameter, limit=RT.PPF_POSE_CANDIDATES)]
+        V = RT.ppf_pose_batch(m, voted[m.name])
         for name, cs in (("ransac", first), ("ppf", tree.add(m.name, V, "ppf", keep=cfg.ransac_batch))):
             if cs is None:
                 print(f"obj {g.obj_id} {name}: no candidate")

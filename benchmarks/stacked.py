@@ -123,6 +123,7 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--json")
     args = ap.parse_args(argv)
+    only = None if args.only is None else {int(x) for x in args.only.split(",")}
     root = pathlib.Path(args.bop)
     if not root.exists():
         from perch_jax.data.synth import SynthConfig, generate
@@ -138,7 +139,7 @@ def main(argv=None) -> int:
         gts = ds.ground_truth(s, 0)
         models = {g.obj_id: ds.load_model(g.obj_id) for g in gts}
         corr = correspondences(args.source, ds, s, gts, models, args, rng)
-        if args.only and s not in {int(x) for x in args.only.split(",")}:
+        if only is not None and s not in only:
             continue
         objs = [models[g.obj_id] for g in gts]
         row = {"scene": s, "visible": [g.visib_fract for g in gts], "models": [models[g.obj_id].name for g in gts]}

@@ -241,6 +241,12 @@ def objects_of(tree: RansacTree, frame: Frame, gids) -> list[ObjectEstimate]:
     return out
 
 
+def ppf_pose_batch(model, voted: np.ndarray) -> np.ndarray:
+    """(K, 4, 4) the distinct ones of a model's PPF voted poses (R, 4, 4), best first, at most
+    PPF_POSE_CANDIDATES: what ``geometric_poses`` renders for the model's PPF batch."""
+    return voted[distinct_poses(voted, model.mesh.bounding_box.centroid, model.diameter, limit=PPF_POSE_CANDIDATES)]
+
+
 def ppf_reference_step(voxels: int) -> int:
     """PPF's ref_step for a frame of ``voxels`` occupied scene voxels (on the model's grid): every
     5th voxel a reference, at most MAX_PPF_REFERENCES in a large workspace (the votes grow with
@@ -321,28 +327,22 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         src = sources.get(model)
         if src is None:
             return 0
-        added = 0
+        batches = []
         if model in pending:
             # with its first RANSAC densification, not instead of it: the votes' distinct poses (a
             # learner's candidates, not counted by Eq. 6.1) rendered alone, the ransac_batch
             # cheapest kept; after the first search, so that a frame of many models has an answer
             # from the RANSAC candidates first
             pending.discard(model)
-            m = frame.unique[model]
-            P = voted[model][distinct_poses(voted[model], m.mesh.bounding_box.centroid, m.diameter, limit=PPF_POSE_CANDIDATES)]
-            P = np.array([p for p in P if src.is_new(p, [])]).reshape(-1, 4, 4)
-            cs = tree.add(model, P, "ppf", keep=cfg.ransac_batch)
-            if cs is not None:
-                src.keep(cs.poses)
-                added = len(cs.poses)
+            P = np.array([p for p in ppf_pose_batch(frame.unique[model], voted[model]) if src.is_new(p, [])]).reshape(-1, 4, 4)
+            batches.append(tree.add(model, P, "ppf", keep=cfg.ransac_batch))
         P = src.propose(4 * cfg.ransac_batch)
         if cfg.ransac_icp and len(P):  # each proposal and its ICP-refined pose compete by fitness
             P = np.concatenate([P, icp_refined(frame.scorer, scene, model, P, frame.T_ct, frame.unique[model].diameter)])
-        cs = tree.add(model, P, "ransac", keep=cfg.ransac_batch)
-        if cs is None:
-            return added
-        src.keep(cs.poses)
-        return added + len(cs.poses)
+        batches.append(tree.add(model, P, "ransac", keep=cfg.ransac_batch))
+        for cs in filter(None, batches):
+            src.keep(cs.poses)
+        return sum(len(cs.poses) for cs in batches if cs is not None)
 
     for model in counts:
         densify(model)
