@@ -6,7 +6,8 @@ The frame's set-up as RANSAC-Tree runs it with ``geometric_poses=True`` (table f
 matches and voted poses per model), then per ground-truth object: its first RANSAC batch
 (``4 x ransac_batch`` proposals, the ``ransac_batch`` cheapest alone kept) and its PPF batch
 (the distinct voted poses, at most ``ransac_tree.PPF_POSE_CANDIDATES``, the ``ransac_batch``
-cheapest kept), each candidate's cost alone (the tree's fitness) and ADD-S / diameter to the
+cheapest of those with silhouette support >= ``geometric_edge_support`` kept, as the estimator
+keeps them), each candidate's cost alone (the tree's fitness) and ADD-S / diameter to the
 truth. Candidates far from the truth but cheaper than "not found" (``null_cost``) are successors
 the search must rule out. No timing is measured beyond the set-up's.
 """
@@ -27,6 +28,7 @@ from perch_jax.estimation import problem
 from perch_jax.estimation import ransac_tree as RT
 from perch_jax.estimation.config import EstimatorConfig
 from perch_jax.estimation.ransac import CandidateSource
+from perch_jax.estimation.silhouette import admit_by_support
 
 
 def main(argv=None) -> None:
@@ -53,7 +55,8 @@ def main(argv=None) -> None:
         src = CandidateSource(corr[m.name], cfg, rng, m.diameter)
         first = tree.add(m.name, src.propose(4 * cfg.ransac_batch), "ransac", keep=cfg.ransac_batch)
         V = RT.ppf_pose_batch(m, voted[m.name])
-        for name, cs in (("ransac", first), ("ppf", tree.add(m.name, V, "ppf", keep=cfg.ransac_batch))):
+        ppf = tree.add(m.name, V, "ppf", keep=cfg.ransac_batch, admit=admit_by_support(fr.scorer, scene, cfg.geometric_edge_support))
+        for name, cs in (("ransac", first), ("ppf", ppf)):
             if cs is None:
                 print(f"obj {g.obj_id} {name}: no candidate")
                 continue

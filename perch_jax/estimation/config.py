@@ -111,7 +111,11 @@ class EstimatorConfig:
     after the first search) also holds the votes' distinct clustered poses (ransac.distinct_poses, at most
     ransac_tree.PPF_POSE_CANDIDATES = 400 per model) rendered alone, the ``ransac_batch``
     cheapest by the depth fitness kept, as a learner's candidates would be (not counted by the
-    PAC bound).
+    PAC bound); geometric_edge_support (0.4; 0: off): of those, only the poses with at least this
+    share of their silhouette's decided ring pixels where the scene falls away compete for the
+    batch (estimation.silhouette: a pose laid on a larger surface, which runs on past its
+    silhouette, is not kept); 0.4 chosen on the real frames' PPF poses (BENCHMARKS.md,
+    "Silhouette edge support").
     geometric_matches: matches kept per model from the geometric source (None: its default, 100
     for "ppf", 300 for "fpfh").
     ransac_icp: each batch's proposals are also refined by a local 6-DoF ICP against the frame
@@ -166,6 +170,7 @@ class EstimatorConfig:
     seed: int = 0
     geometric: str = "ppf"
     geometric_poses: bool = False
+    geometric_edge_support: float = 0.4
     geometric_matches: int | None = None
     ransac_icp: bool = False
     edge_search: str = "mha"
@@ -208,6 +213,9 @@ class EstimatorConfig:
             raise InputError("ransac_episodes", f"must be a whole number >= 1 or None, got {self.ransac_episodes!r}")
         if self.geometric not in ("ppf", "fpfh"):
             raise InputError("geometric", f"must be 'ppf' or 'fpfh', got {self.geometric!r}")
+        ges = self.geometric_edge_support
+        if not (isinstance(ges, (int, float)) and not isinstance(ges, bool) and 0 <= ges <= 1):
+            raise InputError("geometric_edge_support", f"must be between 0 and 1, got {ges!r}")
         gm = self.geometric_matches
         if gm is not None and not (isinstance(gm, int) and not isinstance(gm, bool) and 3 <= gm <= 10_000):
             raise InputError("geometric_matches", f"must be a whole number between 3 and 10000 or None, got {gm!r}")

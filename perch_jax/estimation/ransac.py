@@ -89,6 +89,41 @@ def pac_bound(inlier_ratios, candidates, n_matches=None) -> float:
     return float(max(0.0, 1.0 - np.sum((1.0 - q) ** t)))
 
 
+def pac_of(counts, sources: dict) -> dict:
+    """Eq. 6.1 for the candidates as they stand (``counts``: {model: objects}, ``sources``:
+    {model: CandidateSource}): per model replicated n times, its triplets count
+    once per replicate (the union bound runs over objects).
+
+    ``bound``: 1 - sum_i (1 - q_i)^t_i with q_i the exact chance that three distinct matches are
+    inliers (ransac.triplet_inlier_probability), t_i the triplets drawn so far: a lower bound on
+    the probability that every object had a triplet of inliers among them, when the matches'
+    inlier ratios are the ``inlier_ratios`` used (known for drawn matches, else estimated as the
+    largest consensus share seen, ``estimated``). It is not the probability that the answer is
+    right: a triplet of inliers gives the true pose up to the matches' noise, which becomes a
+    candidate when it ranks among the batch's best by consensus and fitness; the answer is that
+    scene when, besides, the search is exact (w = 1) and the cost prefers the truth. Models with
+    given candidates only (no matches) are left out.
+    """
+    r, t, n, est = [], [], [], False
+    for model, count in counts.items():
+        src = sources.get(model)
+        if src is None:
+            continue
+        est |= src.corr.inlier_ratio is None
+        for _ in range(count):
+            r.append(min(1.0, src.inlier_ratio))
+            t.append(src.trials)
+            n.append(len(src.corr))
+    if not r:
+        return {"bound": None, "inlier_ratios": {}, "trials": {}, "estimated": False}
+    return {
+        "bound": pac_bound(r, t, n),
+        "inlier_ratios": {m: round(s.inlier_ratio, 4) for m, s in sources.items()},
+        "trials": {m: s.trials for m, s in sources.items()},
+        "estimated": bool(est),
+    }
+
+
 def rotation_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """(N,) angles (rad) between rotations Ra (N, 3, 3) and Rb (3, 3) or (N, 3, 3)."""
     tr = np.einsum("nij,nij->n", Ra, np.broadcast_to(Rb, Ra.shape))

@@ -11,7 +11,9 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   ``ransac_inlier_distance``), ranks the distinct poses by consensus and renders the best
   ``4 x ransac_batch``; of those the ``ransac_batch`` cheapest by the depth-image fitness (the
   object's C-PERCH cost alone against the frame) become candidates. With ``cfg.geometric_poses``
-  an object's second batch also holds PPF's distinct voted poses (the same fitness filter).
+  an object's second batch also holds PPF's distinct voted poses (the same fitness filter, among
+  those around whose silhouette the scene falls away: ``cfg.geometric_edge_support``,
+  :mod:`~perch_jax.estimation.silhouette`).
 - **Search** (Alg. 4). A state is a multiset of placed candidates (or "not found"); a successor
   adds one object in one of its candidates, its edge cost the C-PERCH cost given the objects
   placed (Eq. 4.2, normalised as Sec. 4.5.3; no lazy edges: there is no ICP). The tree keeps the
@@ -28,7 +30,7 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   edges at their cost alone, scored given the placed objects only where the search must know
   that they hold.
 - **Incumbents**: every episode's answer cheaper than the ones before, with the PAC bound of
-  Eq. 6.1 (:func:`pac_of`).
+  Eq. 6.1 (:func:`~perch_jax.estimation.ransac.pac_of`).
 - **Fallback**: no complete scene in the time or expansions (status "fallback"): the cheaper, by
   the tree's edge costs, of the greedy scene (baselines.ransac_greedy) and a depth-first dive (baselines.ransac_dive).
 """
@@ -36,6 +38,7 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import time
 from collections import Counter
@@ -48,12 +51,19 @@ from perch_jax.estimation.baselines import ransac_dive, ransac_greedy
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
 from perch_jax.estimation.problem import Frame, auto_search_width
-from perch_jax.estimation.ransac import CandidateSource, distinct_poses, icp_refined, pac_bound, rotation_angle
+from perch_jax.estimation.ransac import CandidateSource, distinct_poses, icp_refined, pac_of, rotation_angle
+from perch_jax.estimation.silhouette import admit_by_support
 from perch_jax.estimation.tree import State
 from perch_jax.scoring.scorer import Placement, Scorer, edge_cost
 from perch_jax.search import Limits, Successors, improved_mha_star
 
-__all__ = ["CandidateSource", "RansacTree", "estimate_ransac_tree", "pac_of", "rotation_angle"]  # the first and last from ransac
+__all__ = [
+    "CandidateSource",
+    "RansacTree",
+    "estimate_ransac_tree",
+    "pac_of",
+    "rotation_angle",
+]  # CandidateSource, pac_of, rotation_angle from ransac
 
 NOT_FOUND = -1
 MAX_PPF_REFERENCES = 2000  # per model and frame (see ppf_reference_step)
@@ -89,17 +99,25 @@ class RansacTree:
 
     # -- candidates ------------------------------------------------------------------------------
 
-    def add(self, model: str, poses: np.ndarray, source: str, keep: int | None = None) -> CandidateSet | None:
+    def add(self, model: str, poses: np.ndarray, source: str, keep: int | None = None, admit=None) -> CandidateSet | None:
         """Render ``poses`` (M, 4, 4) of ``model``, score each alone and add the ``keep`` cheapest
-        (all when None) as a new batch of candidates; returns it (None if nothing was given)."""
+        (all when None) as a new batch of candidates; returns it (None if nothing was given or
+        admitted). ``admit(cid, i) -> bool``, if given, is asked cheapest first until ``keep``
+        are admitted."""
         if len(poses) == 0:
             return None
         cid = self.scorer.add_candidates(self.scene, model, poses)
         res = self.scorer.score_candidates(cid, (), clutter=self.cfg.clutter_mode)
         self.scored += len(poses)
         fit = self._cost(res.counts)
-        if keep is not None and keep < len(poses):
-            sel = np.sort(np.argsort(fit, kind="stable")[:keep])
+        order = np.argsort(fit, kind="stable")
+        if admit is not None:
+            order = np.array(list(itertools.islice((i for i in order if admit(cid, int(i))), keep)), np.int64)
+            if len(order) == 0:
+                self.scorer.drop_candidates(cid)
+                return None
+        if len(order) < len(poses) or (keep is not None and keep < len(poses)):
+            sel = np.sort(order[:keep])
             sub = self.scorer.subset_candidates(cid, sel)
             self.scorer.drop_candidates(cid)
             cid, poses, fit = sub, poses[sel], fit[sel]
@@ -195,40 +213,6 @@ class RansacTree:
         return out
 
 
-def pac_of(tree: RansacTree, sources: dict) -> dict:
-    """Eq. 6.1 for the candidates as they stand: per model replicated n times, its triplets count
-    once per replicate (the union bound runs over objects).
-
-    ``bound``: 1 - sum_i (1 - q_i)^t_i with q_i the exact chance that three distinct matches are
-    inliers (ransac.triplet_inlier_probability), t_i the triplets drawn so far: a lower bound on
-    the probability that every object had a triplet of inliers among them, when the matches'
-    inlier ratios are the ``inlier_ratios`` used (known for drawn matches, else estimated as the
-    largest consensus share seen, ``estimated``). It is not the probability that the answer is
-    right: a triplet of inliers gives the true pose up to the matches' noise, which becomes a
-    candidate when it ranks among the batch's best by consensus and fitness; the answer is that
-    scene when, besides, the search is exact (w = 1) and the cost prefers the truth. Models with
-    given candidates only (no matches) are left out.
-    """
-    r, t, n, est = [], [], [], False
-    for model, count in tree.counts.items():
-        src = sources.get(model)
-        if src is None:
-            continue
-        est |= src.corr.inlier_ratio is None
-        for _ in range(count):
-            r.append(min(1.0, src.inlier_ratio))
-            t.append(src.trials)
-            n.append(len(src.corr))
-    if not r:
-        return {"bound": None, "inlier_ratios": {}, "trials": {}, "estimated": False}
-    return {
-        "bound": pac_bound(r, t, n),
-        "inlier_ratios": {m: round(s.inlier_ratio, 4) for m, s in sources.items()},
-        "trials": {m: s.trials for m, s in sources.items()},
-        "estimated": bool(est),
-    }
-
-
 def objects_of(tree: RansacTree, frame: Frame, gids) -> list[ObjectEstimate]:
     out = []
     for ref, terms, cost in tree.edge_terms(gids):
@@ -322,6 +306,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         raise InputError("correspondences", "give correspondences or candidate poses for at least one model")
 
     pending: set = set()  # models whose PPF poses wait for their turn (after the first batches)
+    edge_supported = admit_by_support(frame.scorer, scene, cfg.geometric_edge_support)  # PPF poses the scene ends around
 
     def densify(model: str) -> int:
         src = sources.get(model)
@@ -335,7 +320,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
             # from the RANSAC candidates first
             pending.discard(model)
             P = np.array([p for p in ppf_pose_batch(frame.unique[model], voted[model]) if src.is_new(p, [])]).reshape(-1, 4, 4)
-            batches.append(tree.add(model, P, "ppf", keep=cfg.ransac_batch))
+            batches.append(tree.add(model, P, "ppf", keep=cfg.ransac_batch, admit=edge_supported))
         P = src.propose(4 * cfg.ransac_batch)
         if cfg.ransac_icp and len(P):  # each proposal and its ICP-refined pose compete by fitness
             P = np.concatenate([P, icp_refined(frame.scorer, scene, model, P, frame.T_ct, frame.unique[model].diameter)])
@@ -374,7 +359,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         else:  # ESP* + AEE* or Lazy WA* on the edges' existence (w unused: both exact on the lazy costs)
             res = edge_existence.search(tree, cfg.edge_search, memory, deadline=until, max_expansions=budget)
             gids, expanded, extra = res.gids, res.expanded, {"lazy_cost": res.lazy, "evaluations": res.evaluations, "batches": res.batches}
-        pac = pac_of(tree, sources)
+        pac = pac_of(tree.counts, sources)
         ep = {
             "episode": len(episodes), "w": w, "status": res.status, "cost": res.cost, "expanded": expanded,
             "candidates": {m: tree.n_candidates(m) for m in counts}, "pac": pac["bound"],
@@ -435,7 +420,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         "candidates": {m: tree.n_candidates(m) for m in counts},
         "trials": {m: s.trials for m, s in sources.items()},
         "matches": {m: len(c) for m, c in corr.items()},
-        "pac": pac_of(tree, sources),  # over the candidates at the end
+        "pac": pac_of(tree.counts, sources),  # over the candidates at the end
         "incumbent_episode": best.get("episode"),
         "hypotheses_scored": tree.scored,
         "seconds": round(time.perf_counter() - t0, 3),

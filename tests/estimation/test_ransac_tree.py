@@ -286,3 +286,45 @@ def test_icp_refinement_brings_a_nearby_pose_onto_the_truth(stacked):
     before, after = np.array(errs).T
     # measured on this scene: 0.039 -> 0.030, 0.052 -> 0.010, 0.074 -> 0.080 (a pose can end a little worse)
     assert better >= 1 and after.mean() < 0.8 * before.mean() and np.all(after < before + 0.02), errs
+
+
+def test_the_tree_keeps_the_cheapest_admitted_candidates_and_the_edge_filter_holds(stacked):
+    """RansacTree.add with ``admit``: the kept candidates are, of all poses rendered, the
+    ``keep`` cheapest alone among those admitted (brute force: every pose scored and its
+    silhouette support computed); and in a run with ``geometric_edge_support`` every PPF
+    candidate's silhouette support is at least the threshold."""
+    from collections import Counter
+
+    from perch_jax.estimation.ransac_tree import RansacTree
+    from perch_jax.estimation.silhouette import support_shares
+    from perch_jax.scoring.scorer import Scorer
+
+    ds, gts, models = stacked
+    sc = Scorer()
+    scene = sc.add_scene(ds.observation(1, 0), delta=0.005, scoring_width=320)
+    rng = np.random.default_rng(3)
+    cfg = EstimatorConfig(method="ransac-tree")
+    g = gts[0]
+    m = models[g.obj_id]
+    sc.add_model(m, m.name)
+    P = np.repeat(g.pose[None], 40, 0)
+    P[:, :3, 3] += rng.normal(scale=0.01, size=(40, 3))  # near the truth; half moved to the other objects
+    P[20:, :3, 3] = np.array([x.pose[:3, 3] for x in gts[1:]])[np.arange(20) % (len(gts) - 1)] + rng.normal(scale=0.01, size=(20, 3))
+    whole = RansacTree(sc, scene, Counter({m.name: 1}), cfg, 1).add(m.name, P, "ppf")
+    share = support_shares(sc, whole.cid)
+    assert 0 < (share >= 0.6).sum() < 40, share  # the filter decides something here
+    want = [i for i in np.argsort(whole.fitness, kind="stable") if share[i] >= 0.6][:5]
+    tree = RansacTree(sc, scene, Counter({m.name: 1}), cfg, 1)
+    got = tree.add(m.name, P, "ppf", keep=5, admit=lambda cid, i: support_shares(sc, cid)[i] >= 0.6)
+    assert np.allclose(got.poses, P[np.sort(want)]) and np.allclose(got.fitness, whole.fitness[np.sort(want)])
+    assert tree.add(m.name, P, "ppf", keep=5, admit=lambda cid, i: False) is None and len(tree.sets[m.name]) == 1
+
+    objs = [models[x.obj_id] for x in gts]
+    cfg = EstimatorConfig(
+        method="ransac-tree", time_limit=None, ransac_episodes=1 + len(objs), geometric_poses=True, geometric_edge_support=0.6
+    )
+    _, tree = _estimate_with_tree(ds, objs, cfg)
+    ppf = [cs for x in objs for cs in tree.sets[x.name] if cs.source == "ppf"]
+    assert ppf and all(np.all(support_shares(tree.scorer, cs.cid) >= 0.6) for cs in ppf)
+    with pytest.raises(InputError, match="geometric_edge_support"):
+        EstimatorConfig(method="ransac-tree", geometric_edge_support=1.5).validate()
