@@ -164,6 +164,7 @@ class EstimatorOptions(BaseModel):
     seed: int | None = None
     geometric: Literal["ppf", "fpfh"] | None = None
     geometric_poses: bool | None = None
+    geometric_edge_support: float | None = None
     geometric_matches: int | None = None
     ransac_icp: bool | None = None
     edge_search: Literal["mha", "aee", "lazy-wa"] | None = None
