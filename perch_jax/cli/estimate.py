@@ -65,6 +65,10 @@ def add_search_options(x) -> None:
         "--geometric-poses", action="store_true",
         help="ransac-tree with PPF matches: each object's second batch is PPF's distinct voted poses (off by default; see BENCHMARKS.md)",
     )  # fmt: skip
+    x.add_argument(
+        "--geometric-edge-support", type=float, default=0.4,
+        help="with --geometric-poses: keep a PPF pose only if at least this share of the pixels around its silhouette see the scene fall away (default 0.4; 0: off)",
+    )  # fmt: skip
 
 
 def config_of(args):
@@ -75,7 +79,7 @@ def config_of(args):
     cfg = EstimatorConfig(
         method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
         detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step, ransac_batch=args.ransac_batch, seed=args.seed,
-        edge_search=args.edge_search, geometric_poses=args.geometric_poses,
+        edge_search=args.edge_search, geometric_poses=args.geometric_poses, geometric_edge_support=args.geometric_edge_support,
     )  # fmt: skip
     if args.clutter is not None and args.method == "perch":
         cfg.method = "cperch"

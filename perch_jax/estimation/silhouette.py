@@ -5,13 +5,13 @@ see: a model laid on a larger surface (a box face on the side of an unmodelled v
 cylinder of clutter) explains the points it covers as well as the true pose would, while the
 scene's surface runs on past its silhouette at the same depth. Around a real, unoccluded object
 the scene falls away at the silhouette (to the table, removed, to a surface behind it, or to a
-sensor's shadow hole). Hypothesis verification by silhouette or depth-edge agreement is classic
-in model-based pose estimation (e.g. Drost et al.'s PPF pipelines, LINEMOD's verification); here
-it is one number per candidate from its memoised render.
+sensor's shadow hole). Checking a pose hypothesis against the scene's depth edges is a common
+verification step in model-based pose estimation; here it is one number per candidate, from its
+memoised render.
 
 For a candidate rendered at depth ``Z`` (inf where empty) the **ring** is the pixels just outside
-its silhouette (one dilation step). At each ring pixel with observed depth ``z_o`` and the
-nearest rendered depth beside it ``z_r`` (3 x 3 minimum):
+its silhouette (one dilation step, 4-connected). At each ring pixel with observed depth ``z_o``
+and ``z_r`` the least rendered depth among its 3 x 3 neighbours:
 
 - *support*: no observed depth (``z_o <= 0``: the table, removed, or a hole) or ``z_o > z_r + tau``
   (the scene falls away behind the silhouette);

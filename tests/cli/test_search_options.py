@@ -6,6 +6,7 @@ import pytest
 
 from perch_jax.cli.estimate import config_of
 from perch_jax.cli.main import build_parser
+from perch_jax.estimation.config import EstimatorConfig
 
 
 @pytest.mark.parametrize("command", ["estimate", "submit"])
@@ -15,7 +16,10 @@ def test_ransac_tree_options_reach_the_config(command, tmp_path):
     else:
         base = [command, "--bop", str(tmp_path), "--server", "http://127.0.0.1:1", "--detach"]
     parser = build_parser()
-    args = parser.parse_args(base + ["--method", "ransac-tree", "--geometric-poses", "--edge-search", "lazy-wa", "--ransac-batch", "7"])
+    opts = "--method ransac-tree --geometric-poses --geometric-edge-support 0.25 --edge-search lazy-wa --ransac-batch 7"
+    args = parser.parse_args(base + opts.split())
     cfg = config_of(args)
     assert (cfg.method, cfg.geometric_poses, cfg.edge_search, cfg.ransac_batch) == ("ransac-tree", True, "lazy-wa", 7)
+    assert cfg.geometric_edge_support == 0.25
     assert config_of(parser.parse_args(base)).geometric_poses is False
+    assert config_of(parser.parse_args(base)).geometric_edge_support == EstimatorConfig().geometric_edge_support
