@@ -116,8 +116,8 @@ class RansacTree:
             if len(order) == 0:
                 self.scorer.drop_candidates(cid)
                 return None
-        if len(order) < len(poses) or (keep is not None and keep < len(poses)):
-            sel = np.sort(order[:keep])
+        sel = np.sort(order[:keep])
+        if len(sel) < len(poses):
             sub = self.scorer.subset_candidates(cid, sel)
             self.scorer.drop_candidates(cid)
             cid, poses, fit = sub, poses[sel], fit[sel]
