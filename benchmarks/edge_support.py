@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-from collections import Counter
 
 import numpy as np
 
@@ -38,11 +37,7 @@ def frame_rows(ds: BopDataset, name: str, scene: int, im: int, cfg: EstimatorCon
     gts = ds.ground_truth(scene, im)
     models = {g.obj_id: ds.load_model(g.obj_id) for g in gts}
     fr = problem.prepare(ds.observation(scene, im), [models[g.obj_id] for g in gts], cfg)
-    _, voted = RT._correspondences_of(fr, None, cfg, np.random.default_rng(cfg.seed))
-    cam, depth = fr.pre.observation.camera, fr.pre.observation.depth
-    width = problem.auto_search_width(cam, list(fr.unique.values()), depth, cfg.scoring_width)
-    sc = fr.scorer.add_scene(fr.pre.observation, delta=cfg.delta, scoring_width=width)
-    tree = RT.RansacTree(fr.scorer, sc, Counter(m.name for m in fr.models), cfg, fr.scorer.scene(sc).n_observed)
+    tree, _, _, voted = RT.frame_tree(fr, cfg)
     rows = []
     for obj_id in dict.fromkeys(g.obj_id for g in gts):
         m = models[obj_id]

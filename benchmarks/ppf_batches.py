@@ -7,7 +7,7 @@ matches and voted poses per model), then per ground-truth object: its first RANS
 (``4 x ransac_batch`` proposals, the ``ransac_batch`` cheapest alone kept) and its PPF batch
 (the distinct voted poses, at most ``ransac_tree.PPF_POSE_CANDIDATES``, the ``ransac_batch``
 cheapest of those with silhouette support >= ``geometric_edge_support`` kept, as the estimator
-keeps them), each candidate's cost alone (the tree's fitness) and ADD-S / diameter to the
+keeps them), each candidate's cost alone at the search's width (the tree's fitness) and ADD-S / diameter to the
 truth. Candidates far from the truth but cheaper than "not found" (``null_cost``) are successors
 the search must rule out. No timing is measured beyond the set-up's.
 """
@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import pathlib
 import time
-from collections import Counter
 
 import numpy as np
 
@@ -45,10 +44,8 @@ def main(argv=None) -> None:
     t0 = time.perf_counter()
     fr = problem.prepare(ds.observation(a.scene, a.im), [models[g.obj_id] for g in gts], cfg)
     rng = np.random.default_rng(cfg.seed)
-    corr, voted = RT._correspondences_of(fr, None, cfg, rng)
+    tree, scene, corr, voted = RT.frame_tree(fr, cfg, rng=rng)
     print(f"set-up (table, PPF per model) {time.perf_counter() - t0:.1f} s; not found costs {cfg.null_cost}", flush=True)
-    scene = fr.scorer.add_scene(fr.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width)
-    tree = RT.RansacTree(fr.scorer, scene, Counter(m.name for m in fr.models), cfg, fr.scorer.scene(scene).n_observed)
     for g in gts:
         m = models[g.obj_id]
         mp = model_points(m)

@@ -271,6 +271,20 @@ def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng
     return out, {}
 
 
+def frame_tree(frame: Frame, cfg: EstimatorConfig, correspondences=None, rng=None) -> tuple[RansacTree, str, dict, dict]:
+    """The set-up RANSAC-Tree runs on a prepared frame: (an empty tree, its scene handle,
+    {model: Correspondences}, {model: PPF poses}) (see _correspondences_of), the frame scored at
+    the search's width as the grid methods' search is (``search_width``, "auto" as theirs)."""
+    rng = np.random.default_rng(cfg.seed) if rng is None else rng
+    corr, voted = _correspondences_of(frame, correspondences, cfg, rng)
+    width = cfg.search_width
+    if width == "auto":
+        width = auto_search_width(frame.pre.observation.camera, list(frame.unique.values()), frame.pre.observation.depth, cfg.scoring_width)
+    scene = frame.scorer.add_scene(frame.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width if width is None else width)
+    counts = Counter(m.name for m in frame.models)
+    return RansacTree(frame.scorer, scene, counts, cfg, frame.scorer.scene(scene).n_observed), scene, corr, voted
+
+
 def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondences=None, candidates=None, on_incumbent=None) -> Result:
     """RANSAC-Tree (module docstring) on a prepared frame (problem.prepare; ``estimate`` calls
     it for ``method="ransac-tree"``) or, with ``config.method == "ransac-greedy"``, the thesis's
@@ -285,15 +299,8 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
     say, t0 = frame.say, frame.t0
     deadline = None if cfg.time_limit is None else t0 + cfg.time_limit
     rng = np.random.default_rng(cfg.seed)
-    corr, voted = _correspondences_of(frame, correspondences, cfg, rng)
-    counts = Counter(m.name for m in frame.models)
-    width = cfg.search_width
-    cam = frame.pre.observation.camera
-    if width == "auto":
-        width = auto_search_width(cam, list(frame.unique.values()), frame.pre.observation.depth, cfg.scoring_width)
-    # scored at the search's width, as the grid methods' search is
-    scene = frame.scorer.add_scene(frame.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width if width is None else width)
-    tree = RansacTree(frame.scorer, scene, counts, cfg, frame.scorer.scene(scene).n_observed)
+    tree, scene, corr, voted = frame_tree(frame, cfg, correspondences, rng)
+    counts = tree.counts
     sources = {m: CandidateSource(c, cfg, rng, frame.unique[m].diameter) for m, c in corr.items()}
     for model, poses in (candidates or {}).items():
         if model not in frame.unique:
