@@ -168,6 +168,7 @@ class EstimatorOptions(BaseModel):
     geometric_matches: int | None = None
     ransac_icp: bool | None = None
     edge_search: Literal["mha", "aee", "lazy-wa"] | None = None
+    search_variant: Literal["focal", "plus", "unconstrained"] | None = None
     existence_slack: float | None = None
 
 

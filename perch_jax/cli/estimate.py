@@ -9,7 +9,7 @@ import numpy as np
 
 from perch_jax.cli.output import parse_floats, parse_ids, say
 from perch_jax.errors import InputError
-from perch_jax.estimation.config import EDGE_SEARCHES, METHODS
+from perch_jax.estimation.config import EDGE_SEARCHES, METHODS, SEARCH_VARIANTS
 
 
 def add_parser(sub) -> None:
@@ -52,6 +52,10 @@ def add_search_options(x) -> None:
         "--max-expansions", type=int, help="a budget of search expansions: reproducible on any machine when the time limit is not reached"
     )
     x.add_argument("--method", default="cperch", choices=list(METHODS))
+    x.add_argument(
+        "--search-variant", default="focal", choices=list(SEARCH_VARIANTS),
+        help="the tree search's Improved MHA* variant: focal (default), unconstrained (dives to complete scenes early), plus",
+    )  # fmt: skip
     x.add_argument("--detections", help="JSON list of {label, box: [x0, y0, x1, y1], confidence} for d2p")
     x.add_argument("--grid-step", type=float, default=0.04, help="x-y discretisation in metres (default 0.04)")
     x.add_argument("--yaw-step", type=float, default=22.5, help="yaw discretisation in degrees (default 22.5)")
@@ -79,7 +83,7 @@ def config_of(args):
     cfg = EstimatorConfig(
         method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
         detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step, ransac_batch=args.ransac_batch, seed=args.seed,
-        edge_search=args.edge_search, geometric_poses=args.geometric_poses, geometric_edge_support=args.geometric_edge_support,
+        edge_search=args.edge_search, search_variant=args.search_variant, geometric_poses=args.geometric_poses, geometric_edge_support=args.geometric_edge_support,
     )  # fmt: skip
     if args.clutter is not None and args.method == "perch":
         cfg.method = "cperch"

@@ -12,6 +12,7 @@ from perch_jax.errors import InputError
 SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering
 METHODS = ("perch", "cperch", "d2p", "greedy", "bficp", "ransac-tree", "ransac-greedy")
 EDGE_SEARCHES = ("mha", "aee", "lazy-wa")  # ransac-tree's episode searches (edge_search)
+SEARCH_VARIANTS = ("focal", "plus", "unconstrained")  # the tree searches' Improved MHA* variant (search_variant)
 RANSAC_METHODS = ("ransac-tree", "ransac-greedy")
 
 
@@ -46,7 +47,13 @@ class EstimatorConfig:
     method: "perch", "cperch" (clutter mode), "d2p" (PERCH guided by ``detections``), and the
     baselines "greedy" (best single-object pose per object) and "bficp" (brute-force ICP without
     rendering, Sec. 3.6.3).
-    w: suboptimality bound of Focal-MHA*. grid_step: x-y discretisation (m); yaw_step_deg: yaw
+    w: suboptimality bound of Focal-MHA*. search_variant: the Improved MHA* variant of the tree
+    searches (search.mha; cost <= w x the optimum for each, as its tests check on graphs with
+    known optima): "focal" (default; its P-SET holds the states with g + h <= w x OPEN's least,
+    which with the zero anchor and a cheap first placement keeps deep states out: on the 8-object
+    LM-O frame no scene is completed in 60 s), "unconstrained" (all of OPEN is the P-SET: the
+    inadmissible heuristics reach complete scenes early) or "plus" (BENCHMARKS.md, real frames).
+    grid_step: x-y discretisation (m); yaw_step_deg: yaw
     discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
     alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
     time_limit: seconds for everything, set-up included (the best scene found so far is
@@ -141,6 +148,7 @@ class EstimatorConfig:
     time_limit: float | None = 30.0
     max_expansions: int | None = None
     anytime: bool = True
+    search_variant: str = "focal"
     scoring_width: int = 160
     occlusion_tolerance: float = 0.05
     min_visible: float = 0.05
@@ -219,6 +227,8 @@ class EstimatorConfig:
         gm = self.geometric_matches
         if gm is not None and not (isinstance(gm, int) and not isinstance(gm, bool) and 3 <= gm <= 10_000):
             raise InputError("geometric_matches", f"must be a whole number between 3 and 10000 or None, got {gm!r}")
+        if self.search_variant not in SEARCH_VARIANTS:
+            raise InputError("search_variant", f"must be one of {SEARCH_VARIANTS}, got {self.search_variant!r}")
         if self.edge_search not in EDGE_SEARCHES:
             raise InputError("edge_search", f"must be one of {EDGE_SEARCHES}, got {self.edge_search!r}")
         if not 0 <= self.existence_slack <= 2:

@@ -63,7 +63,7 @@ def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansio
     w, best, runs = cfg.w, None, []
     while True:
         t = None if deadline is None else max(0.0, deadline - time.perf_counter())
-        res = improved_mha_star(tree, None, hs, w=w, variant="focal", limits=Limits(time=t, expansions=left))
+        res = improved_mha_star(tree, None, hs, w=w, variant=cfg.search_variant, limits=Limits(time=t, expansions=left))
         runs.append(
             {"w": w, "status": res.status, "cost": res.cost, "expanded": res.stats.expanded, "seconds": round(res.stats.seconds, 3)}
         )

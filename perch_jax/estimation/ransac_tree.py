@@ -360,7 +360,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         if cfg.edge_search == "mha":
             t = None if until is None else max(0.0, until - time.perf_counter())
             res = improved_mha_star(
-                tree, None, [tree.h_depth, tree.h_overlap], w=w, variant="focal", limits=Limits(time=t, expansions=budget)
+                tree, None, [tree.h_depth, tree.h_overlap], w=w, variant=cfg.search_variant, limits=Limits(time=t, expansions=budget)
             )
             gids, expanded, extra = (res.goal.gids if res.goal is not None else None), res.stats.expanded, {}
         else:  # ESP* + AEE* or Lazy WA* on the edges' existence (w unused: both exact on the lazy costs)

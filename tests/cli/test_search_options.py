@@ -23,3 +23,5 @@ def test_ransac_tree_options_reach_the_config(command, tmp_path):
     assert cfg.geometric_edge_support == 0.25
     assert config_of(parser.parse_args(base)).geometric_poses is False
     assert config_of(parser.parse_args(base)).geometric_edge_support == EstimatorConfig().geometric_edge_support
+    assert config_of(parser.parse_args(base + ["--search-variant", "unconstrained"])).search_variant == "unconstrained"
+    assert config_of(parser.parse_args(base)).search_variant == EstimatorConfig().search_variant == "focal"

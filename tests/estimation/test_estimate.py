@@ -133,8 +133,10 @@ def test_alpha_sweep_gives_weighted_particles(scene, cperch):
         assert len(p["objects"]) <= len(scene[1])
 
 
-def test_search_bound_against_exhaustive_tree(scene):
-    """Focal-MHA* on the real tree (coarse grid, no lazy ICP) vs every goal of the tree enumerated."""
+@pytest.mark.parametrize("variant", ["focal", "unconstrained"])
+def test_search_bound_against_exhaustive_tree(scene, variant):
+    """Improved MHA* (the default Focal variant, and the unconstrained one whose P-SET is all of
+    OPEN) on the real tree (coarse grid, no lazy ICP) vs every goal of the tree enumerated."""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.estimator import search
     from perch_jax.estimation.problem import set_up
@@ -142,7 +144,9 @@ def test_search_bound_against_exhaustive_tree(scene):
 
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts[:2]]
-    cfg = EstimatorConfig(method="cperch", grid_step=0.08, yaw_step_deg=45, icp=False, time_limit=None, max_edge_cost=1.1)
+    cfg = EstimatorConfig(
+        method="cperch", grid_step=0.08, yaw_step_deg=45, icp=False, time_limit=None, max_edge_cost=1.1, search_variant=variant
+    )
     P = SceneTree(set_up(ds.observation(1, 0), objs, cfg))
     P.alpha = cfg.alpha
     P.reuse = False  # the reference scores every successor batch in full
@@ -560,6 +564,7 @@ def test_estimate_rejects_bad_input(scene):
         ("w", {"w": 0.5}),
         ("grid_step", {"grid_step": 5.0}),
         ("time_limit", {"time_limit": -1}),
+        ("search_variant", {"search_variant": "greedy"}),
     ]:
         with pytest.raises(InputError, match=field):
             estimate(obs, [models[gts[0].obj_id]], EstimatorConfig(**kw))
