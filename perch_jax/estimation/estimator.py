@@ -37,7 +37,8 @@ from perch_jax.search import Limits, improved_mha_star
 
 
 def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansions: int | None = None, on_better=None):
-    """Focal-MHA* over the tree for one alpha (costs depend on alpha; renders do not), anytime.
+    """Improved MHA* over the tree for one alpha (costs depend on alpha; renders do not), anytime:
+    ``cfg.search_variant``, Focal-MHA* by default.
 
     The first search runs at ``cfg.w``. With ``cfg.anytime``, while time and expansions are left
     after a solved search, it searches again with w halved towards 1 (w_k = 1 + (w - 1) / 2^k,
