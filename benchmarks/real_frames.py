@@ -28,11 +28,10 @@ import sys
 import time
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from perch_jax.data import metrics as M
 from perch_jax.data.bop import BopDataset
-from perch_jax.data.evaluate import model_points
+from perch_jax.data.evaluate import model_points, nearest_point_errors
 from perch_jax.estimation.config import EstimatorConfig
 from perch_jax.estimation.dataset import estimate_image, warm_up
 from perch_jax.estimation.problem import set_up
@@ -89,11 +88,7 @@ def diagnose_frame(ds, s, i, cfg, say, diagnose=True):
         c = tree.cand.get(m.name)
         if c is not None:
             sub = np.linspace(0, len(pts) - 1, min(len(pts), 300)).astype(int)
-            P = pts[sub]
-            est = np.einsum("nij,sj->nsi", c["camera"][:, :3, :3], P) + c["camera"][:, None, :3, 3]
-            gt = P @ g.pose[:3, :3].T + g.pose[:3, 3]
-            d, _ = cKDTree(gt).query(est.reshape(-1, 3))
-            per = d.reshape(len(est), -1).mean(1)
+            per = nearest_point_errors(pts[sub], c["camera"], g.pose)
             j = int(np.argmin(per))
             row["best_hypothesis_adds_d"] = round(float(per[j]) / diam, 3)
             row["cost_best_hypothesis"], _ = alone_cost(tree, m.name, c["camera"][j])

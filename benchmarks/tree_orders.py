@@ -24,10 +24,9 @@ import pathlib
 import time
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from perch_jax.data.bop import BopDataset
-from perch_jax.data.evaluate import model_points
+from perch_jax.data.evaluate import model_points, nearest_point_errors
 from perch_jax.estimation.config import EstimatorConfig
 from perch_jax.estimation.problem import set_up
 from perch_jax.estimation.tree import SceneTree, State
@@ -41,9 +40,7 @@ def nearest_hypotheses(tree: SceneTree, ds: BopDataset, gts, models, k: int) -> 
         c = tree.cand[m.name]
         pts = model_points(m)
         P = pts[np.linspace(0, len(pts) - 1, min(len(pts), 300)).astype(int)]
-        est = np.einsum("nij,sj->nsi", c["camera"][:, :3, :3], P) + c["camera"][:, None, :3, 3]
-        d, _ = cKDTree(P @ g.pose[:3, :3].T + g.pose[:3, 3]).query(est.reshape(-1, 3))
-        per = d.reshape(len(est), -1).mean(1) / ds.model_info(g.obj_id).diameter
+        per = nearest_point_errors(P, c["camera"], g.pose) / ds.model_info(g.obj_id).diameter
         out[g.obj_id] = [(c["base"] + int(j), round(float(per[j]), 3)) for j in np.argsort(per, kind="stable")[:k]]
     return out
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from perch_jax.data import metrics as M
 from perch_jax.data.bop import BopDataset, read_results
@@ -16,6 +17,14 @@ def model_points(model, n=MAX_POINTS) -> np.ndarray:
     if len(v) > n:
         v = v[np.random.default_rng(0).choice(len(v), n, replace=False)]
     return v
+
+
+def nearest_point_errors(points: np.ndarray, poses: np.ndarray, T_gt: np.ndarray) -> np.ndarray:
+    """(N,) per pose of (N, 4, 4): the mean distance from each of ``points`` (P, 3) it places to
+    the nearest point the true pose ``T_gt`` places (ADD-S's distance, from the estimate's side)."""
+    est = np.einsum("nij,sj->nsi", poses[:, :3, :3], points) + poses[:, None, :3, 3]
+    d, _ = cKDTree(points @ T_gt[:3, :3].T + T_gt[:3, 3]).query(est.reshape(-1, 3))
+    return d.reshape(len(est), -1).mean(1)
 
 
 VISIB_GT_MIN = 0.1  # BOP's rule: ground-truth objects less visible than this are not targets

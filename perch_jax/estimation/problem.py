@@ -112,6 +112,12 @@ def auto_search_width(cam: Camera, models: list[ObjectModel], depth: np.ndarray,
     return auto_width(cam, models, depth, scoring_width, limit)
 
 
+def search_width_of(cam: Camera, models: list[ObjectModel], depth: np.ndarray, config) -> int | None:
+    """The search's scoring width: ``config.search_width``, "auto" resolved by :func:`auto_search_width`."""
+    w = config.search_width
+    return auto_search_width(cam, models, depth, config.scoring_width) if w == "auto" else w
+
+
 def auto_cull_width(cam: Camera, models: list[ObjectModel], depth: np.ndarray, scoring_width: int) -> int:
     """cull_width "auto": :func:`auto_width` from 40 px up to ``scoring_width``, for a quarter of
     MIN_OBJECT_PIXELS (a coarse image ranks the hypotheses of large objects as well)."""
@@ -234,9 +240,8 @@ def build(frame: Frame, config: EstimatorConfig) -> Problem:
             return None
         return scorer.add_scene(pre.observation, delta=config.delta, scoring_width=width)
 
-    width = config.search_width
-    if width == "auto":
-        width = auto_search_width(cam, shapes, pre.observation.depth, config.scoring_width)
+    width = search_width_of(cam, shapes, pre.observation.depth, config)
+    if config.search_width == "auto":
         say(f"search width {width} px (objects of about {MIN_OBJECT_PIXELS} pixels or more)")
     fine = scene_at(width)
     width = config.cull_width

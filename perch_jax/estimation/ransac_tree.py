@@ -50,7 +50,7 @@ from perch_jax.estimation import edge_existence
 from perch_jax.estimation.baselines import ransac_dive, ransac_greedy
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
-from perch_jax.estimation.problem import Frame, auto_search_width
+from perch_jax.estimation.problem import Frame, search_width_of
 from perch_jax.estimation.ransac import CandidateSource, distinct_poses, icp_refined, pac_of, rotation_angle
 from perch_jax.estimation.silhouette import admit_by_support
 from perch_jax.estimation.tree import State
@@ -277,9 +277,7 @@ def frame_tree(frame: Frame, cfg: EstimatorConfig, correspondences=None, rng=Non
     the search's width as the grid methods' search is (``search_width``, "auto" as theirs)."""
     rng = np.random.default_rng(cfg.seed) if rng is None else rng
     corr, voted = _correspondences_of(frame, correspondences, cfg, rng)
-    width = cfg.search_width
-    if width == "auto":
-        width = auto_search_width(frame.pre.observation.camera, list(frame.unique.values()), frame.pre.observation.depth, cfg.scoring_width)
+    width = search_width_of(frame.pre.observation.camera, list(frame.unique.values()), frame.pre.observation.depth, cfg)
     scene = frame.scorer.add_scene(frame.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width if width is None else width)
     counts = Counter(m.name for m in frame.models)
     return RansacTree(frame.scorer, scene, counts, cfg, frame.scorer.scene(scene).n_observed), scene, corr, voted

@@ -81,3 +81,19 @@ def test_matching_is_one_to_one_per_object():
     ests = [Estimate(1, 0, 1, 1, T_of(t=(0.19, 0, 1))), Estimate(1, 0, 1, 1, T_of(t=(0.01, 0, 1)))]
     pairs = dict(M.match_image(gts, ests, {1: CUBE, 2: CUBE}))
     assert pairs == {0: 1, 1: 0, 2: None}
+
+
+def test_nearest_point_errors_match_a_brute_force_per_pose():
+    from scipy.spatial.distance import cdist
+
+    from perch_jax.data.evaluate import nearest_point_errors
+    from perch_jax.data.metrics import transform
+
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(50, 3))
+    gt = np.eye(4)
+    poses = np.repeat(np.eye(4)[None], 4, 0)
+    poses[:, :3, 3] = rng.normal(size=(4, 3)) * 0.1
+    want = [cdist(transform(pts, P), transform(pts, gt)).min(1).mean() for P in poses]
+    np.testing.assert_allclose(nearest_point_errors(pts, poses, gt), want, rtol=1e-9)
+    assert nearest_point_errors(pts, gt[None], gt)[0] == 0.0
