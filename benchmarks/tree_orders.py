@@ -1,7 +1,7 @@
 """Is it the cost or the search? The cheapest scene the tree holds near the truth, by enumeration.
 
     python benchmarks/tree_orders.py [--real ../shared/real] [--dataset ycbv] [--scene 2] [--im 0]
-        [--nearest 2] [--config JSON]
+        [--nearest 2] [--config JSON] [--front-to-back]
 
 The frame's set-up as the estimator runs it (grid methods, defaults unless ``--config``), then
 every path through the Monotone Scene Generation Tree that places each ground-truth object at
@@ -12,7 +12,9 @@ tree prunes an edge (a footprint collision, hiding placed objects, too little of
 Prints the cheapest path: its cost, and per object the hypothesis and its ADD-S / d (None: not
 found). Compare it with the estimator's answer cost: a cheaper answer that is further from the
 truth means the cost prefers it; a dearer one means the search did not reach this path.
-Orders x choices grow as n! (k + 1)^n: meant for frames of up to 5 objects.
+Orders x choices grow as n! (k + 1)^n: meant for frames of up to 5 objects. ``--front-to-back``
+tries one order only (the objects' annotated centres nearest the camera first, the order in which
+none hides one placed before it), (k + 1)^n paths: for larger frames such as LM-O's eight.
 """
 
 from __future__ import annotations
@@ -45,9 +47,10 @@ def nearest_hypotheses(tree: SceneTree, ds: BopDataset, gts, models, k: int) -> 
     return out
 
 
-def cheapest_path(tree: SceneTree, options: dict) -> tuple[float, list]:
+def cheapest_path(tree: SceneTree, options: dict, orders=None) -> tuple[float, list]:
     """(cost, [(obj_id, gid, ADD-S / d or None)]) of the cheapest path over ``options`` (obj_id ->
-    [(gid, adds)]), every order; (inf, []) if the tree prunes every one."""
+    [(gid, adds)]), over ``orders`` (lists of obj_ids; None: every order); (inf, []) if the tree
+    prunes every one."""
     children: dict = {}
 
     def successors(st):
@@ -57,7 +60,7 @@ def cheapest_path(tree: SceneTree, options: dict) -> tuple[float, list]:
         return children[st.key]
 
     best = (np.inf, [])
-    for order in itertools.permutations(options):
+    for order in orders if orders is not None else itertools.permutations(options):
         for pick in itertools.product(*(options[o] for o in order)):
             st, cost = State(()), 0.0
             for gid, _ in pick:
@@ -81,6 +84,7 @@ def main(argv=None) -> None:
     ap.add_argument("--im", type=int, default=0)
     ap.add_argument("--nearest", type=int, default=2)
     ap.add_argument("--config", default="{}", help="EstimatorConfig fields as JSON")
+    ap.add_argument("--front-to-back", action="store_true", help="one order: nearest centres first")
     a = ap.parse_args(argv)
     ds = BopDataset(pathlib.Path(a.real) / a.dataset)
     gts = ds.ground_truth(a.scene, a.im)
@@ -91,8 +95,9 @@ def main(argv=None) -> None:
     for o, hs in near.items():
         print(f"obj {o}: nearest hypotheses (gid, ADD-S / d) {hs}")
     options = {o: hs + [(tree.null_gid[models[o].name], None)] for o, hs in near.items()}
+    orders = [sorted(options, key=lambda o: next(g.pose[2, 3] for g in gts if g.obj_id == o))] if a.front_to_back else None
     t0 = time.perf_counter()
-    cost, path = cheapest_path(tree, options)
+    cost, path = cheapest_path(tree, options, orders)
     print(f"cheapest path: cost {cost:.3f} [{time.perf_counter() - t0:.0f} s]")
     for o, gid, e in path:
         print(f"  obj {o}: " + ("not found" if e is None else f"hypothesis {gid}, {e} d"))

@@ -2,7 +2,8 @@
 
 ``config`` (settings and result types) -> ``problem`` (set-up: table, scorer scene, hypotheses
 from ``hypotheses`` with ``icp`` and ``footprints``) -> ``tree`` (the Monotone Scene Generation
-Tree: successors, lazy edges, with ``memo``'s reused counts and ``heuristics``) -> ``estimator``
+Tree: successors, lazy edges, with ``memo``'s reused counts, ``solids``' collision tests and
+``heuristics``) -> ``estimator``
 (the entry point: Focal-MHA*, the alpha sweep, the depth-first fallback); ``baselines`` holds
 greedy and BF-ICP; ``dataset`` estimates an image of a BOP dataset.
 

@@ -10,7 +10,7 @@ from collections import Counter
 import numpy as np
 from scipy.spatial import cKDTree
 
-from perch_jax.estimation.footprints import overlaps
+from perch_jax.estimation import solids
 from perch_jax.estimation.tree import SceneTree, State
 from perch_jax.geometry.volume import sample_surface
 
@@ -26,17 +26,17 @@ def greedy(tree: SceneTree, alpha: float):
     order = np.argsort(succ.costs, kind="stable")
     chosen: list[int] = []
     left = Counter(tree.problem.counts)
-    polys: list[np.ndarray] = []
+    placed: list[tuple] = []  # solids of the chosen, as SceneTree.solids gives them
     for j in order:
         gid = succ.states[j].gids[-1]
         name, i = tree.gid_of[gid]
         if left[name] <= 0:
             continue
-        hull = tree.cand[name]["hulls"][i]
-        if any(overlaps(hull[None], p, tree.cfg.collision_tolerance)[0] for p in polys):
+        T = tree.cand[name]["table"][i]
+        if solids.colliding(tree.solid[name], T[None], placed, tree.cfg.collision_tolerance)[0]:
             continue
         chosen.append(gid)
-        polys.append(hull)
+        placed.append((tree.solid[name], T))
         left[name] -= 1
         if sum(left.values()) == 0:
             break
@@ -68,13 +68,13 @@ def bf_icp(tree: SceneTree, samples: int = 400, max_orders: int = 720):
     rank = {n: np.argsort(f, kind="stable") for n, f in fit.items()}
     best, best_cost = None, math.inf
     for order in itertools.islice(dict.fromkeys(itertools.permutations([m.name for m in tree.problem.models])), max_orders):
-        chosen, polys, total = [], [], 0.0
+        chosen, placed, total = [], [], 0.0
         for name in order:
             c = tree.cand[name]
             for i in rank[name]:
-                if not any(overlaps(c["hulls"][i][None], p, tree.cfg.collision_tolerance)[0] for p in polys):
+                if not solids.colliding(tree.solid[name], c["table"][i][None], placed, tree.cfg.collision_tolerance)[0]:
                     chosen.append(c["base"] + int(i))
-                    polys.append(c["hulls"][i])
+                    placed.append((tree.solid[name], c["table"][i]))
                     total += float(fit[name][i])
                     break
             else:

@@ -91,8 +91,11 @@ class EstimatorConfig:
     smallest model covers about 50 pixels (problem.auto_cull_width): rendering every hypothesis
     is most of set-up when objects are large in the image. Both defaults chosen on the real
     frames and both synthetic sets together (BENCHMARKS.md "adaptive image widths").
+    collision_tolerance: how deep (m) one placed object's solid may reach into another's
+    (``solids``: interior points read in the other's signed-distance volume; annotated real
+    scenes reach 2.5 mm, BENCHMARKS.md); deeper successors are pruned before they are scored.
     stack_on_tops: also hypothesise objects resting on observed
-    horizontal tops (another object's lid or box top), and test collisions in 3-D. Off by
+    horizontal tops (another object's lid or box top). Off by
     default: on the 10 synthetic side views (nothing stacked) it measured 0.857 against 0.943,
     and on the real frames the search does not yet find the stacked scene it makes possible.
     max_hypotheses: the most grid hypotheses that go on to ICP (per model and resting pose, those

@@ -27,7 +27,6 @@ from scipy.spatial import cKDTree
 
 from perch_jax.errors import InputError
 from perch_jax.estimation.footprints import hulls as footprint_hulls
-from perch_jax.estimation.footprints import moved_hulls
 from perch_jax.estimation.icp import apply_6dof
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.geometry.volume import sample_surface
@@ -63,8 +62,7 @@ class Hypotheses:
     Attributes:
       cand: model name -> dict of its candidate set: ``cid`` (the scorer's id), and per hypothesis
         (N,) ``rest``, ``x``, ``y``, ``yaw``; (N, 4, 4) ``table`` (table-from-model) and ``camera``
-        (camera-from-model) poses; (N, V, 2) ``hulls`` (footprints) with their ``hull_centre``
-        (N, 2) and ``hull_radius`` (N,); ``z`` (N,), the height of what it rests on (0: the table,
+        (camera-from-model) poses; ``z`` (N,), the height of what it rests on (0: the table,
         else an observed top); ``base`` (the gid of its first hypothesis) and ``n``.
       gid_of: gid -> (model name, index in its set; -1 for the model's "not found" placement).
       null_gid: model name -> the gid of its "not found" placement.
@@ -101,15 +99,13 @@ def yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> fl
 
 
 class Grid(NamedTuple):
-    """A model's grid hypotheses, (N,) each: resting pose index, x, y, yaw; (N, V, 2) footprints;
-    support, how many observed points their footprint disc holds; and z, the height of the
+    """A model's grid hypotheses, (N,) each: resting pose index, x, y, yaw; support, how many observed points their footprint disc holds; and z, the height of the
     surface they rest on (0: the table; else an observed top, see :func:`tops`)."""
 
     rest: np.ndarray
     x: np.ndarray
     y: np.ndarray
     yaw: np.ndarray
-    hulls: np.ndarray
     support: np.ndarray
     z: np.ndarray
 
@@ -141,10 +137,10 @@ def tops(points: np.ndarray, cells: np.ndarray, radius: float) -> np.ndarray:
 
 
 def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: float, top: np.ndarray | None = None) -> Grid:
-    """(rest, x, y, yaw, hulls, support, z) of the model's grid hypotheses: cells whose footprint
+    """(rest, x, y, yaw, support, z) of the model's grid hypotheses: cells whose footprint
     disc holds observed points; support is how many it holds. With ``top`` ((C,) heights, NaN
     for none) a cell with a top also gets the hypotheses resting on it."""
-    rests, X, Y, A, hulls, support, Z = [], [], [], [], [], [], []
+    rests, X, Y, A, support, Z = [], [], [], [], [], []
     for k, T in enumerate(model.resting.transforms):
         period = yaw_period(model, T)
         yaws = np.array([0.0]) if period == 0 else np.arange(0, period - 1e-9, math.radians(yaw_step_deg))
@@ -156,17 +152,15 @@ def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: fl
         if top is not None:
             up = near & np.isfinite(top)
             c, h, z = np.concatenate([c, cells[up]]), np.concatenate([h, held[up]]), np.concatenate([z, top[up]])
-        H = footprint_hulls(model, T, yaws)  # (Y, V, 2)
-        for iy, a in enumerate(yaws):
+        for a in yaws:
             rests.append(np.full(len(c), k))
             X.append(c[:, 0])
             Y.append(c[:, 1])
             A.append(np.full(len(c), a))
-            hulls.append(H[iy][None] + c[:, None, :])
             support.append(h)
             Z.append(z)
     rests, X, Y, A, support, Z = (np.concatenate(v) if v else np.zeros(0) for v in (rests, X, Y, A, support, Z))
-    return Grid(rests, X, Y, A, (np.concatenate(hulls) if hulls else np.zeros((0, 0, 2))), support, Z)
+    return Grid(rests, X, Y, A, support, Z)
 
 
 def _within_budget(grids: dict, budget: int) -> dict:
@@ -197,7 +191,7 @@ def _best_per_rest(rests: np.ndarray, score: np.ndarray, budget: float) -> np.nd
     return np.sort(np.concatenate(parts))
 
 
-def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Z):
+def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, Z):
     """Refine every grid hypothesis against the observation (Sec. 3.6.2), batched; drop those that
     found no observed surface to lock onto; keep one of each group that converged to the same place."""
     Tt = _poses(model, rests, X, Y, A, Z)
@@ -209,10 +203,9 @@ def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Z):
     alive = matches >= np.maximum(8, cfg.min_support * facing)
     if len(alive) and not alive.any():  # keep the best-supported one: the model stays in the search (or is "not found")
         alive[int(np.argmax(matches))] = True
-    rests, X, Y, A, hulls, motion, matches, Z = (v[alive] for v in (rests, X, Y, A, hulls, motion, matches, Z))
+    rests, X, Y, A, motion, matches, Z = (v[alive] for v in (rests, X, Y, A, motion, matches, Z))
     moved = matches >= 10
     dx, dy, dth = (np.where(moved, motion[:, k], 0.0) for k in range(3))
-    hulls = moved_hulls(hulls, X, Y, dx, dy, dth)
     X, Y, A = X + dx, Y + dy, A + dth
     key = np.stack(
         [
@@ -228,7 +221,7 @@ def _refine(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Z):
     by_fit = np.argsort(-matches, kind="stable")
     _, first = np.unique(key[by_fit], axis=0, return_index=True)
     first = np.sort(by_fit[first])
-    return rests[first], X[first], Y[first], A[first], hulls[first], matches[first], Z[first]
+    return rests[first], X[first], Y[first], A[first], matches[first], Z[first]
 
 
 def _poses(model, rests, X, Y, A, Z) -> np.ndarray:
@@ -246,12 +239,10 @@ def z_ranges(model, Tt: np.ndarray) -> np.ndarray:
     return np.stack([z.min(0), z.max(0)], 1)
 
 
-def _lift(
-    scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls, *, reach=1.0, tilt_reach=1.0, iterations=LIFT_ITERATIONS, samples=LIFT_SAMPLES
-):
+def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, *, reach=1.0, tilt_reach=1.0, iterations=LIFT_ITERATIONS, samples=LIFT_SAMPLES):
     """Local 6-DoF ICP of the planar-refined survivors (``max_lift``, ``max_tilt_deg``): their poses
     may leave the plane a little (see scoring.refine.icp_local_points). Returns (table poses, x, y,
-    yaw, hulls) moved by it; a hypothesis with under 10 correspondences stays where it was.
+    yaw) moved by it; a hypothesis with under 10 correspondences stays where it was.
 
     ``reach`` scales the pairing distance and the x-y and yaw limits (1: a quarter grid step and
     of a yaw step), ``tilt_reach`` the tilt limit (1: ``max_tilt_deg``); the polish after the root
@@ -264,10 +255,10 @@ def _lift(
     out = apply_6dof(Tt, motion, matches)
     motion = np.where((matches >= 10)[:, None], motion, 0.0)  # the moves apply_6dof made
     dx, dy, dth = motion[:, 3], motion[:, 4], motion[:, 2]
-    return out, X + dx, Y + dy, A + dth, moved_hulls(hulls, X, Y, dx, dy, dth)
+    return out, X + dx, Y + dy, A + dth
 
 
-def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z):
+def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, Tt, Z):
     """The root cull's survivors refined again by a wider, longer 6-DoF ICP at the search's
     resolution; per survivor the cheaper of its two poses (C-PERCH cost alone against the frame,
     the root's successor cost) is kept, so no survivor costs more than before. A polished pose
@@ -279,10 +270,10 @@ def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
     them behind placements on the clutter. Refined by this ICP, the best right survivor of the
     can, cat, driller and duck ranked first of its model by that cost (the holepuncher's fell
     from 20th to 51st: hence the per-survivor choice).
-    Returns (candidate set id at ``scene``, rests, X, Y, A, hulls, Tt, Z) of the chosen poses.
+    Returns (candidate set id at ``scene``, rests, X, Y, A, Tt, Z) of the chosen poses.
     """
     wide = dict(reach=POLISH_REACH, tilt_reach=POLISH_TILT, iterations=POLISH_ITERATIONS, samples=POLISH_SAMPLES)
-    Tp, Xp, Yp, Ap, hp = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls, **wide)
+    Tp, Xp, Yp, Ap = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, **wide)
     n = len(X)
     cid2 = scorer.add_candidates(scene, name, T_ct @ np.concatenate([Tt, Tp]))
     cost, fit = root_costs(scorer, cid2, cfg)
@@ -296,7 +287,7 @@ def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
     cid = scorer.subset_candidates(cid2, rows[order])
     scorer.drop_candidates(cid2)
     pick = lambda a, b: np.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)[order]  # noqa: E731
-    return cid, rests[order], pick(X, Xp), pick(Y, Yp), pick(A, Ap), pick(hulls, hp), pick(Tt, Tp), Z[order]
+    return cid, rests[order], pick(X, Xp), pick(Y, Yp), pick(A, Ap), pick(Tt, Tp), Z[order]
 
 
 def root_costs(scorer, cid: str, cfg) -> tuple[np.ndarray, np.ndarray]:
@@ -381,41 +372,38 @@ def build_hypotheses(
     if n_grid > cfg.max_hypotheses:
         say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported per model")
     for name, m in models.items():
-        rests, X, Y, A, hulls, _, Z = (v[keep[name]] for v in grids[name])
+        rests, X, Y, A, _, Z = (v[keep[name]] for v in grids[name])
         if cfg.icp:
-            rests, X, Y, A, hulls, matches, Z = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, hulls, Z)
+            rests, X, Y, A, matches, Z = _refine(scorer, scene, name, m, cfg, T_ct, rests, X, Y, A, Z)
             budget = cfg.pre_render_budget
             if budget is not None and len(X) > budget:
                 # before the 6-DoF ICP and rendering: the best-matched (most ICP correspondences),
                 # per resting pose in proportion to its count
                 kept = _best_per_rest(rests, matches, budget)
-                rests, X, Y, A, hulls, Z = (v[kept] for v in (rests, X, Y, A, hulls, Z))
+                rests, X, Y, A, Z = (v[kept] for v in (rests, X, Y, A, Z))
         if len(X) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
         Tt = _poses(m, rests, X, Y, A, Z)
         if cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
-            Tt, X, Y, A, hulls = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, hulls)
+            Tt, X, Y, A = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A)
         Tc = T_ct @ Tt
         cid = scorer.add_candidates(cull_scene or scene, name, Tc)
         if cfg.root_keep is not None and len(X) > cfg.root_keep:
             kept = best_at_root(scorer, cid, cfg, Z > 0 if cfg.stack_on_tops else None)
             cid_all, cid = cid, scorer.subset_candidates(cid, kept)
             scorer.drop_candidates(cid_all)
-            rests, X, Y, A, hulls, Tt, Tc, Z = (v[kept] for v in (rests, X, Y, A, hulls, Tt, Tc, Z))
+            rests, X, Y, A, Tt, Tc, Z = (v[kept] for v in (rests, X, Y, A, Tt, Tc, Z))
         if cfg.icp and cfg.polish and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
             scorer.drop_candidates(cid)
-            cid, rests, X, Y, A, hulls, Tt, Z = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, hulls, Tt, Z)
+            cid, rests, X, Y, A, Tt, Z = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, Tt, Z)
             Tc = T_ct @ Tt
         elif search_scene is not None:  # the survivors, rendered again at the search's resolution
             cid_coarse, cid = cid, scorer.add_candidates(search_scene, name, Tc)
             scorer.drop_candidates(cid_coarse)
         base = len(gid_of)
         gid_of += [(name, i) for i in range(len(X))]
-        hc = hulls.mean(1)
         cand[name] = {
             "cid": cid, "rest": rests.astype(int), "x": X, "y": Y, "yaw": A, "table": Tt, "camera": Tc,
-            "hulls": hulls, "hull_centre": hc, "hull_radius": np.linalg.norm(hulls - hc[:, None], axis=-1).max(1),
-            "z_range": z_ranges(m, Tt) if cfg.stack_on_tops else None,  # None: 2-D collision tests
             "z": Z,
             "base": base, "n": len(X),
         }  # fmt: skip

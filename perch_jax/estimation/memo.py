@@ -17,7 +17,7 @@ import dataclasses
 
 import numpy as np
 
-from perch_jax.estimation.footprints import colliding
+from perch_jax.estimation import solids
 from perch_jax.estimation.keys import key_of
 
 
@@ -45,12 +45,12 @@ def scatter(values: np.ndarray, idx: np.ndarray, n: int) -> np.ndarray:
 
 
 def reusable(tree, s, placed: tuple, residual: bool):
-    """(same, prev, box, poly): what earlier expansions give the expansion of state ``s``.
+    """(same, prev, box, solid): what earlier expansions give the expansion of state ``s``.
 
     ``same``: the batch of this very partial scene, from an earlier alpha; ``prev``: the batch of
     its parent (s without its last object o); ``box``: o's image box (None if o covers nothing or
-    was "not found"); ``poly``: o's (footprint, height range) (None for "not found"), for the
-    collision update.
+    was "not found"); ``solid``: o's solid as ``SceneTree.solids`` gives it (None for "not
+    found"), for the collision update.
     """
     if not tree.reuse:
         return None, None, None, None
@@ -67,15 +67,18 @@ def reusable(tree, s, placed: tuple, residual: bool):
         return None, None, None, None
     if P is None:
         return None, prev, None, None
-    return None, prev, tree.scorer.footprint(tree.scene, placed[-1]), tree.footprints(s)[-1]
+    return None, prev, tree.scorer.footprint(tree.scene, placed[-1]), tree.solids(s)[-1]
 
 
-def update_counts(tree, c: dict, prev: Batch, name: str, parent: list, box, poly):
-    """(counts, None, colliding) of model c's candidates given parent = prev's scene + one object (box, poly)."""
+def update_counts(tree, c: dict, prev: Batch, name: str, parent: list, box, solid):
+    """(counts, None, colliding) of model c's candidates given parent = prev's scene + one object
+    (its image box, and its solid as ``SceneTree.solids`` gives it)."""
     cfg = tree.cfg
     coll = prev.colliding[name]
-    if poly is not None:
-        coll = coll | colliding(c["hulls"], c["hull_centre"], c["hull_radius"], [poly], cfg.collision_tolerance, z=c["z_range"])
+    if solid is not None:
+        free = np.flatnonzero(~coll)
+        coll = coll.copy()
+        coll[free] = solids.colliding(tree.solid[name], c["table"][free], [solid], cfg.collision_tolerance)
     k = prev.counts[name]
     if box is not None:
         # outside residual mode the counts read the parent depth only where the candidate is drawn

@@ -16,13 +16,11 @@ better of the two poses is kept. Counts of earlier expansions are reused where t
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 
 import numpy as np
 
-from perch_jax.estimation import memo
-from perch_jax.estimation.footprints import colliding, moved_hulls
+from perch_jax.estimation import memo, solids
 from perch_jax.estimation.icp import apply_3dof, icp_3dof
 from perch_jax.estimation.keys import key_of
 from perch_jax.estimation.problem import Problem
@@ -69,6 +67,7 @@ class SceneTree:
         self._by_alpha: dict = {}
         self.use_alpha(p.cfg.alpha)
         self.hypotheses_scored = 0
+        self.solid = {n: solids.Solid.of(m.volume, m.radius) for n, m in p.unique.items()}  # for collision tests
 
     def use_alpha(self, alpha: float) -> None:
         """Make alpha current: its costs, and the refinements its searches kept."""
@@ -107,24 +106,14 @@ class SceneTree:
         have = Counter(self.gid_of[g][0] for g in state.gids)
         return self.problem.counts - have
 
-    def footprints(self, state: State) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(footprint, height range) of the objects placed in ``state`` (refined footprints moved
-        with their ICP motion, which is planar: heights unchanged)."""
+    def solids(self, state: State) -> list[tuple]:
+        """(solid, table pose) of each object placed in ``state`` (the refined pose where its edge
+        was refined): what ``solids.colliding`` tests against."""
         out, prefix = [], []
         for gid in state.gids:
-            name, i = self.gid_of[gid]
-            if i < 0:
-                prefix.append(gid)
-                continue
-            r = self.refined.get((key_of(prefix), gid))
-            c = self.cand[name]
-            zr = None if c["z_range"] is None else c["z_range"][i]
-            if r is None:
-                out.append((c["hulls"][i], zr))
-            else:
-                dx, dy = r[0, 3] - c["x"][i], r[1, 3] - c["y"][i]
-                dyaw = math.atan2(r[1, 0], r[0, 0]) - math.atan2(c["table"][i][1, 0], c["table"][i][0, 0])
-                out.append((moved_hulls(c["hulls"][i], c["x"][i], c["y"][i], dx, dy, dyaw), zr))
+            name, _, T, _ = self.placement(key_of(prefix), gid)
+            if T is not None:
+                out.append((self.solid[name], T))
             prefix.append(gid)
         return out
 
@@ -173,8 +162,8 @@ class SceneTree:
         parent = self.placements(s)
         residual = len(s) == self.K - 1 and not cfg.clutter_mode
         placed = tuple(parent)
-        same, prev, box, poly = memo.reusable(self, s, placed, residual)
-        polys = None  # footprints of the placed objects, when a model needs them
+        same, prev, box, solid = memo.reusable(self, s, placed, residual)
+        placed_solids = None  # the placed objects' solids, when a model needs them
         children, costs = [], []
         batch = memo.Batch(placed, {}, {}, {}, {}, {})
         for name, n_left in self.remaining(s).items():
@@ -186,11 +175,11 @@ class SceneTree:
                 # this very partial scene was scored before (for another alpha): counts hold
                 k, rr, coll = same.counts[name], same.residual[name], same.colliding[name]
             elif prev is not None and name in prev.counts:
-                k, rr, coll = memo.update_counts(self, c, prev, name, parent, box, poly)
+                k, rr, coll = memo.update_counts(self, c, prev, name, parent, box, solid)
             else:
-                # footprints colliding with a placed object are pruned before they are scored
-                polys = self.footprints(s) if polys is None else polys
-                coll = colliding(c["hulls"], c["hull_centre"], c["hull_radius"], polys, cfg.collision_tolerance, z=c["z_range"])
+                # candidates reaching into a placed object are pruned before they are scored
+                placed_solids = self.solids(s) if placed_solids is None else placed_solids
+                coll = solids.colliding(self.solid[name], c["table"], placed_solids, cfg.collision_tolerance)
                 free = np.flatnonzero(~coll)
                 idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
                 res = self.scorer.score_candidates(

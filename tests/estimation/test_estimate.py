@@ -246,8 +246,8 @@ def test_within_budget_keeps_the_best_supported():
 
     z = np.zeros(6)
     # model a: resting pose 0 (4 cells) and 1 (2 cells, fewer points: a small footprint); model b: 2 cells
-    a = Grid(np.array([0, 0, 0, 0, 1, 1]), z, z, z, z, np.array([5, 1, 9, 3, 2, 1]), z)
-    b = Grid(np.zeros(2), z[:2], z[:2], z[:2], z[:2], np.array([4, 8]), z[:2])
+    a = Grid(np.array([0, 0, 0, 0, 1, 1]), z, z, z, np.array([5, 1, 9, 3, 2, 1]), z)
+    b = Grid(np.zeros(2), z[:2], z[:2], z[:2], np.array([4, 8]), z[:2])
     keep = _within_budget({"a": a, "b": b}, 4)  # 8 hypotheses, 4 allowed: shares 2, 1 and 1
     assert keep["a"].tolist() == [0, 2, 4] and keep["b"].tolist() == [1]
     assert _within_budget({"a": a, "b": b}, 8)["a"].tolist() == list(range(6))
@@ -647,25 +647,9 @@ def test_tops_find_horizontal_surfaces_not_vertical_faces():
     assert got[0] == pytest.approx(0.04, abs=0.002) and np.isnan(got[1]) and np.isnan(got[2])
 
 
-def test_objects_may_stand_on_each_other_but_not_interpenetrate():
-    """Footprints that overlap collide unless both height ranges are known and overlap by no
-    more than STACK_TOLERANCE (one stands on the other)."""
-    from perch_jax.estimation.footprints import STACK_TOLERANCE, colliding
-
-    sq = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]])
-    hull, centre, radius = sq[None], np.zeros((1, 2)), np.array([0.05])
-    box = (sq + [0.01, 0.0], np.array([0.0, 0.04]))
-    on_top = np.array([[0.04 - STACK_TOLERANCE / 2, 0.12]])
-    inside = np.array([[0.04 - 2 * STACK_TOLERANCE, 0.1]])
-    assert not colliding(hull, centre, radius, [box], 0.006, z=on_top)[0]
-    assert colliding(hull, centre, radius, [box], 0.006, z=inside)[0]
-    assert colliding(hull, centre, radius, [(box[0], None)], 0.006, z=on_top)[0]  # height unknown: 2-D test
-    assert colliding(hull, centre, radius, [box], 0.006)[0]
-
-
 def test_stack_on_tops_adds_raised_hypotheses(scene):
     """With ``stack_on_tops`` some hypotheses rest on observed tops (their lowest point well above
-    the table) and every candidate carries its height range; without it none do."""
+    the table); without it none do."""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.hypotheses import z_ranges
     from perch_jax.estimation.problem import set_up
@@ -675,10 +659,9 @@ def test_stack_on_tops_adds_raised_hypotheses(scene):
     on = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=True, root_keep=None, polish=False))
     off = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, polish=False))
     lift = EstimatorConfig().max_lift
-    raised = sum(int((c["z_range"][:, 0] > lift + 0.005).sum()) for c in on.hyp.cand.values())
-    assert raised > 0 and all(c["z_range"].shape == (c["n"], 2) for c in on.hyp.cand.values())
+    raised = sum(int((z_ranges(on.unique[n], c["table"])[:, 0] > lift + 0.005).sum()) for n, c in on.hyp.cand.items())
+    assert raised > 0
     for name, c in off.hyp.cand.items():
-        assert c["z_range"] is None
         assert np.all(z_ranges(off.unique[name], c["table"])[:, 0] <= lift + 0.005)  # all on the table
 
 
@@ -753,10 +736,10 @@ def test_polish_never_raises_a_survivors_cost_and_reaches_what_the_set_up_icp_ca
     Tw = Tt.copy()
     Tw[:3, :3] = turn[:3, :3] @ Tt[:3, :3]
     Tw[:2, 3] += [0.025, 0.0]
-    X, Y, A, hulls = Tw[None, 0, 3], Tw[None, 1, 3], np.zeros(1), np.zeros((1, 4, 2))
+    X, Y, A = Tw[None, 0, 3], Tw[None, 1, 3], np.zeros(1)
     pts = model_points(models[g.obj_id])
     err = lambda T: M.adds(pts, on.T_ct @ T, g.pose) / info[g.obj_id].diameter  # noqa: E731
-    near, *_ = H._lift(on.scorer, on.scene, name, cfg, on.T_ct, Tw[None], X, Y, A, hulls)
-    far, *_ = H._lift(on.scorer, on.scene, name, cfg, on.T_ct, Tw[None], X, Y, A, hulls, reach=H.POLISH_REACH,
+    near, *_ = H._lift(on.scorer, on.scene, name, cfg, on.T_ct, Tw[None], X, Y, A)
+    far, *_ = H._lift(on.scorer, on.scene, name, cfg, on.T_ct, Tw[None], X, Y, A, reach=H.POLISH_REACH,
                       tilt_reach=H.POLISH_TILT, iterations=H.POLISH_ITERATIONS, samples=H.POLISH_SAMPLES)  # fmt: skip
     assert err(Tw) > 0.09 and err(near[0]) > 0.1 and err(far[0]) < 0.05, (err(Tw), err(near[0]), err(far[0]))

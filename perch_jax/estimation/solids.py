@@ -1,0 +1,99 @@
+"""Collisions in 3-D: how deep one object's solid reaches into another's.
+
+Two placements collide where a point of one solid lies more than a tolerance inside the other,
+the depth read from the other model's signed-distance volume (``geometry.volume``, negative
+inside). Each model's solid is a fixed set of its interior voxel centres and its inside-depth
+grid (``Solid``), so the test is exact to within about one voxel of the volume grid and the
+sample spacing (about 1 cm in a 20 cm object).
+
+Unlike 2-D footprints (convex hulls on the table, ``footprints``), this lets non-convex objects
+nest and touch as real ones do (LM-O: a duck under a watering can's spout, a drill beside its
+handle: their annotated footprints overlap) and objects rest on one another, and still refuses
+two solids in one place. The depth is clamped where the volume grid ends (about 2.5 cm inside,
+``geometry.volume.MAX_DELTA`` and two voxels), so tolerances must stay below that.
+
+Shapes: N candidate poses (N, 4, 4) float64 (any common frame, table or camera); P interior
+points (P, 3) float32 in the model frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from perch_jax.geometry.volume import VolumeGrid
+
+SAMPLES = 1024  # interior points per model
+
+
+@dataclasses.dataclass(frozen=True)
+class Solid:
+    """A model's solid for collision tests.
+
+    Attributes:
+      depth: (nx * ny * nz,) float32, how deep each voxel centre lies inside the surface (m; 0
+        outside), the volume grid's order flattened.
+      shape: (nx, ny, nz); origin: (3,) centre of voxel (0, 0, 0); spacing: voxel size (m).
+      points: (P, 3) float32 interior points (``interior_points``); radius: the largest
+        distance from the model origin to its surface (m), for the bounding-sphere test.
+    """
+
+    depth: np.ndarray
+    shape: tuple
+    origin: np.ndarray
+    spacing: float
+    points: np.ndarray
+    radius: float
+
+    @classmethod
+    def of(cls, volume: VolumeGrid, radius: float, n: int = SAMPLES) -> Solid:
+        depth = np.maximum(-volume.sdf, 0.0).astype(np.float32).ravel()
+        pts = interior_points(volume, n).astype(np.float32)
+        return cls(depth, tuple(volume.sdf.shape), np.asarray(volume.origin, np.float64), float(volume.spacing), pts, float(radius))
+
+    def depth_of(self, T_from: np.ndarray, points: np.ndarray, T_self: np.ndarray) -> np.ndarray:
+        """(N,) the deepest any of ``points`` (P, 3), placed by each of ``T_from`` (N, 4, 4), lies
+        inside this solid placed by ``T_self`` (4, 4) or (N, 4, 4); metres, 0 if none is inside
+        (nearest voxel)."""
+        M = np.linalg.inv(T_self) @ T_from  # (N, 4, 4): points' frame -> this model's frame
+        s = 1.0 / self.spacing
+        A = (M[..., :3, :3] * s).astype(np.float32)
+        b = ((M[..., :3, 3] - self.origin) * s + 0.5).astype(np.float32)
+        g = points[None] @ np.swapaxes(A, -1, -2) + b[:, None]  # (N, P, 3) grid coordinates + 0.5
+        nx, ny, nz = self.shape
+        ok = (g[..., 0] >= 0) & (g[..., 1] >= 0) & (g[..., 2] >= 0) & (g[..., 0] < nx) & (g[..., 1] < ny) & (g[..., 2] < nz)
+        i = g.astype(np.int32)  # floor, where ok
+        flat = (i[..., 0] * ny + i[..., 1]) * nz + i[..., 2]
+        d = np.where(ok, self.depth[np.where(ok, flat, 0)], 0.0)
+        return d.max(-1) if d.shape[-1] else np.zeros(len(d), np.float32)
+
+
+def interior_points(volume: VolumeGrid, n: int = SAMPLES) -> np.ndarray:
+    """(<= n, 3) model-frame centres of voxels inside the surface (sdf <= 0), evenly strided
+    through the grid's order (deterministic). A shell thinner than a voxel (YCB's bowl) has no
+    inside voxel: its surface voxels (sdf <= one voxel) are its points, and nothing reaches into
+    it deeper than the tolerance, so it is tested by the other object's solid only."""
+    idx = np.argwhere(volume.sdf <= 0)
+    if len(idx) == 0:
+        idx = np.argwhere(volume.sdf <= volume.spacing)
+    if len(idx) > n:
+        idx = idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
+    return volume.origin + volume.spacing * idx.astype(np.float64)
+
+
+def colliding(solid: Solid, T: np.ndarray, placed: list, tol: float) -> np.ndarray:
+    """(N,) whether each pose ``T`` (N, 4, 4) of ``solid`` reaches more than ``tol`` into any
+    ``placed`` object, or one of them into it; ``placed``: (Solid, T (4, 4)) per object. A
+    bounding-sphere test first: only poses near a placed object get the exact test, the second
+    direction only for those the first did not already find colliding."""
+    out = np.zeros(len(T), bool)
+    for other, T2 in placed:
+        near = np.flatnonzero(~out & (np.linalg.norm(T[:, :3, 3] - T2[:3, 3], axis=1) < solid.radius + other.radius - tol))
+        if near.size:
+            hit = other.depth_of(T[near], solid.points, T2) > tol
+            out[near[hit]] = True
+            rest = near[~hit]
+            if rest.size:
+                out[rest] = solid.depth_of(np.broadcast_to(T2, (rest.size, 4, 4)), other.points, T[rest]) > tol
+    return out
