@@ -99,8 +99,9 @@ def yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> fl
 
 
 class Grid(NamedTuple):
-    """A model's grid hypotheses, (N,) each: resting pose index, x, y, yaw; support, how many observed points their footprint disc holds; and z, the height of the
-    surface they rest on (0: the table; else an observed top, see :func:`tops`)."""
+    """A model's grid hypotheses, (N,) each: resting pose index, x, y, yaw; support, how many
+    observed points their footprint disc holds; and z, the height of the surface they rest on
+    (0: the table; else an observed top, see :func:`tops`)."""
 
     rest: np.ndarray
     x: np.ndarray

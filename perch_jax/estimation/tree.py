@@ -4,8 +4,8 @@ A state is a sequence of placed candidates (equality is set equality); a success
 object that does not occlude the scene so far (R_{i-1} subset of R_i, Eq. 3.4). Successor costs
 come as one batch per expanded state: the memoised renders are composed with the parent by min
 and scored (Eq. 3.5; C-PERCH Eq. 4.2 with clutter), normalised (Sec. 4.5.3). Successors whose
-footprint collides with a placed object, or that would be hidden entirely behind placed objects,
-are pruned, and so are those that show less than ``min_visible`` of themselves unhidden (a
+solid reaches into a placed object's (:mod:`perch_jax.estimation.solids`), or that would be
+hidden entirely behind placed objects, are pruned, and so are those that show less than ``min_visible`` of themselves unhidden (a
 placement almost entirely behind observed surfaces explains nothing: its object is "not found"
 instead, never a cheap hidden guess). Costs are lazy (Sec. 4.5.2): a successor carries the cost
 of its grid pose; when it is about to be expanded, its new object is refined by local ICP of its
