@@ -8,7 +8,7 @@ every path through the Monotone Scene Generation Tree that places each ground-tr
 one of its ``--nearest`` hypotheses nearest the truth (ADD-S / d) or declares it not found, in
 every order: each edge scored given its parent as the search scores it (``SceneTree.successors``)
 and lazily refined as the search refines it (``SceneTree.evaluate``). A path is missing where the
-tree prunes an edge (a footprint collision, hiding placed objects, too little of it shown).
+tree prunes an edge (a collision of solids, hiding placed objects, too little of it shown).
 Prints the cheapest path: its cost, and per object the hypothesis and its ADD-S / d (None: not
 found). Compare it with the estimator's answer cost: a cheaper answer that is further from the
 truth means the cost prefers it; a dearer one means the search did not reach this path.

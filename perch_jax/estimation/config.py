@@ -93,7 +93,7 @@ class EstimatorConfig:
     frames and both synthetic sets together (BENCHMARKS.md "adaptive image widths").
     collision_tolerance: how deep (m) one placed object's solid may reach into another's
     (``solids``: interior points read in the other's signed-distance volume; annotated real
-    scenes reach 2.5 mm, BENCHMARKS.md); deeper successors are pruned before they are scored.
+    scenes reach 2.7 mm, BENCHMARKS.md); deeper successors are pruned before they are scored.
     stack_on_tops: also hypothesise objects resting on observed
     horizontal tops (another object's lid or box top). Off by
     default: on the 10 synthetic side views (nothing stacked) it measured 0.857 against 0.943,

@@ -2,8 +2,8 @@
 
 The grid's cells are chosen by how many observed points a footprint's disc holds
 (``hypotheses``). Collisions between placed objects are tested in 3-D (``solids``): convex
-footprints of non-convex objects overlap where the objects themselves do not (LM-O's watering
-can and the duck under its spout).
+footprints of non-convex objects overlap where the objects themselves do not (LM-O's annotated
+watering can with its driller and its duck).
 
 Shapes: N footprints of V = HULL_VERTICES vertices, (N, V, 2) float64 table-frame x-y (m).
 """

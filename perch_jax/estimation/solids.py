@@ -3,14 +3,16 @@
 Two placements collide where a point of one solid lies more than a tolerance inside the other,
 the depth read from the other model's signed-distance volume (``geometry.volume``, negative
 inside). Each model's solid is a fixed set of its interior voxel centres and its inside-depth
-grid (``Solid``), so the test is exact to within about one voxel of the volume grid and the
-sample spacing (about 1 cm in a 20 cm object).
+grid (``Solid``): each point's depth is read to within a voxel (nearest voxel centre), and an
+overlap is found only where a sample point falls in it, so one thinner than about the sample
+spacing (about 1 cm in a 20 cm object) may go unseen.
 
 Unlike 2-D footprints (convex hulls on the table, ``footprints``), this lets non-convex objects
-nest and touch as real ones do (LM-O: a duck under a watering can's spout, a drill beside its
-handle: their annotated footprints overlap) and objects rest on one another, and still refuses
-two solids in one place. The depth is clamped where the volume grid ends (about 2.5 cm inside,
-``geometry.volume.MAX_DELTA`` and two voxels), so tolerances must stay below that.
+nest and touch as real ones do (LM-O's annotated watering can with its driller and its duck:
+their convex footprints overlap, their solids do not touch) and objects rest on one another,
+and still refuses two solids in one place. The depth is clamped where the volume grid's
+distances end (about 2.5 cm inside: ``geometry.volume.MAX_DELTA`` and two voxels), so
+tolerances must stay below that.
 
 Shapes: N candidate poses (N, 4, 4) float64 (any common frame, table or camera); P interior
 points (P, 3) float32 in the model frame.
