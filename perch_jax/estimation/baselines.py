@@ -26,7 +26,7 @@ def greedy(tree: SceneTree, alpha: float):
     order = np.argsort(succ.costs, kind="stable")
     chosen: list[int] = []
     left = Counter(tree.problem.counts)
-    placed: list[tuple] = []  # solids of the chosen, as SceneTree.solids gives them
+    placed: list[tuple] = []  # (solid, table pose) of the chosen
     for j in order:
         gid = succ.states[j].gids[-1]
         name, i = tree.gid_of[gid]

@@ -49,8 +49,8 @@ def reusable(tree, s, placed: tuple, residual: bool):
 
     ``same``: the batch of this very partial scene, from an earlier alpha; ``prev``: the batch of
     its parent (s without its last object o); ``box``: o's image box (None if o covers nothing or
-    was "not found"); ``solid``: o's solid as ``SceneTree.solids`` gives it (None for "not
-    found"), for the collision update.
+    was "not found"); ``solid``: o's solid and camera pose (``SceneTree.solid_of``; None for
+    "not found"), for the collision update.
     """
     if not tree.reuse:
         return None, None, None, None
@@ -67,18 +67,18 @@ def reusable(tree, s, placed: tuple, residual: bool):
         return None, None, None, None
     if P is None:
         return None, prev, None, None
-    return None, prev, tree.scorer.footprint(tree.scene, placed[-1]), tree.solids(s)[-1]
+    return None, prev, tree.scorer.footprint(tree.scene, placed[-1]), tree.solid_of(placed[-1])
 
 
 def update_counts(tree, c: dict, prev: Batch, name: str, parent: list, box, solid):
     """(counts, None, colliding) of model c's candidates given parent = prev's scene + one object
-    (its image box, and its solid as ``SceneTree.solids`` gives it)."""
+    (its image box, and its solid and camera pose as ``SceneTree.solid_of`` gives them)."""
     cfg = tree.cfg
     coll = prev.colliding[name]
     if solid is not None:
         free = np.flatnonzero(~coll)
         coll = coll.copy()
-        coll[free] = solids.colliding(tree.solid[name], c["table"][free], [solid], cfg.collision_tolerance)
+        coll[free] = solids.colliding(tree.solid[name], c["camera"][free], [solid], cfg.collision_tolerance)
     k = prev.counts[name]
     if box is not None:
         # outside residual mode the counts read the parent depth only where the candidate is drawn

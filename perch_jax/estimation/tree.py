@@ -106,16 +106,9 @@ class SceneTree:
         have = Counter(self.gid_of[g][0] for g in state.gids)
         return self.problem.counts - have
 
-    def solids(self, state: State) -> list[tuple]:
-        """(solid, table pose) of each object placed in ``state`` (the refined pose where its edge
-        was refined): what ``solids.colliding`` tests against."""
-        out, prefix = [], []
-        for gid in state.gids:
-            name, _, T, _ = self.placement(key_of(prefix), gid)
-            if T is not None:
-                out.append((self.solid[name], T))
-            prefix.append(gid)
-        return out
+    def solid_of(self, placement: Placement) -> tuple:
+        """(solid, camera pose) of a placed object: what ``solids.colliding`` tests against."""
+        return self.solid[placement.model_id], placement.matrix
 
     # -- costs -----------------------------------------------------------------------------
 
@@ -178,8 +171,8 @@ class SceneTree:
                 k, rr, coll = memo.update_counts(self, c, prev, name, parent, box, solid)
             else:
                 # candidates reaching into a placed object are pruned before they are scored
-                placed_solids = self.solids(s) if placed_solids is None else placed_solids
-                coll = solids.colliding(self.solid[name], c["table"], placed_solids, cfg.collision_tolerance)
+                placed_solids = [self.solid_of(q) for q in parent] if placed_solids is None else placed_solids
+                coll = solids.colliding(self.solid[name], c["camera"], placed_solids, cfg.collision_tolerance)
                 free = np.flatnonzero(~coll)
                 idx = free if len(free) else np.zeros(1, np.int64)  # one scored all the same: the residual of the null
                 res = self.scorer.score_candidates(
