@@ -51,7 +51,8 @@ TOP_MIN_HEIGHT = 0.015
 TOP_BIN = 0.005
 TOP_MIN_POINTS = 10
 TOP_SHARE = 0.4
-# places of the root cull per ranking for hypotheses on observed tops, as a share of root_keep (best_at_root)
+# places for hypotheses on observed tops, besides the table's: a share of root_keep per ranking
+# of the root cull (best_at_root) and of max_hypotheses in the grid budget (_within_budget)
 RAISED_SHARE = 0.25
 
 
@@ -169,16 +170,25 @@ def _within_budget(grids: dict, budget: int) -> dict:
     disc holds the most observed points (a cheap root score: no rendering). Shares go to each
     (model, resting pose) in proportion to its grid size, and the ranking is within it: a
     resting pose with a small footprint (a drill upright) holds fewer points than one lying down
-    and must not lose all its cells to it. Returns model name -> indices kept (increasing)."""
-    total = sum(len(g.x) for g in grids.values())
-    keep = {}
+    and must not lose all its cells to it. Hypotheses resting on observed tops (``z > 0``,
+    ``stack_on_tops``) are a pool of their own with RAISED_SHARE x ``budget`` places, so that the
+    table's hypotheses are those of a grid without tops (LM-O: the raised ones took the places of
+    the cat's, BENCHMARKS.md). Returns model name -> indices kept (increasing)."""
+    pools = {}
     for name, g in grids.items():
-        n = len(g.x)
-        if total <= budget:
-            keep[name] = np.arange(n)
-            continue
-        keep[name] = _best_per_rest(g.rest, g.support, budget * n / total)
-    return keep
+        raised = g.z > 0
+        pools[name] = [np.flatnonzero(~raised), np.flatnonzero(raised)]
+    keep = {name: [] for name in grids}
+    for p, share in ((0, 1.0), (1, RAISED_SHARE)):
+        total = sum(len(pools[name][p]) for name in grids)
+        cap = share * budget
+        for name, g in grids.items():
+            idx = pools[name][p]
+            if total <= cap or len(idx) == 0:
+                keep[name].append(idx)
+            else:
+                keep[name].append(idx[_best_per_rest(g.rest[idx], g.support[idx], cap * len(idx) / total)])
+    return {name: np.sort(np.concatenate(k)) for name, k in keep.items()}
 
 
 def _best_per_rest(rests: np.ndarray, score: np.ndarray, budget: float) -> np.ndarray:
@@ -370,8 +380,9 @@ def build_hypotheses(
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
     n_grid = sum(len(g.x) for g in grids.values())
     keep = _within_budget(grids, cfg.max_hypotheses)
-    if n_grid > cfg.max_hypotheses:
-        say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported per model")
+    n_kept = sum(len(k) for k in keep.values())
+    if n_kept < n_grid:
+        say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported {n_kept} per model")
     for name, m in models.items():
         rests, X, Y, A, _, Z = (v[keep[name]] for v in grids[name])
         if cfg.icp:

@@ -253,6 +253,31 @@ def test_within_budget_keeps_the_best_supported():
     assert _within_budget({"a": a, "b": b}, 8)["a"].tolist() == list(range(6))
 
 
+def test_within_budget_gives_raised_hypotheses_a_pool_of_their_own():
+    """Hypotheses on observed tops (z > 0) never take the table's places: the table's survivors are
+    those of the same grid without tops, and the raised ones keep RAISED_SHARE x budget."""
+    from perch_jax.estimation.hypotheses import RAISED_SHARE, Grid, _within_budget
+
+    rng = np.random.default_rng(3)
+    n_table, n_top, budget = 400, 300, 100
+    rest = rng.integers(0, 3, n_table + n_top)
+    support = rng.integers(1, 50, n_table + n_top)
+    z = np.r_[np.zeros(n_table), np.full(n_top, 0.05)]
+    zero = np.zeros(n_table + n_top)
+    both = Grid(rest, zero, zero, zero, support, z)
+    table = Grid(*(v[:n_table] for v in both))
+    keep = _within_budget({"m": both}, budget)["m"]
+    ref = _within_budget({"m": table}, budget)["m"]
+    assert keep[keep < n_table].tolist() == ref.tolist()
+    up = keep[keep >= n_table]
+    assert 0 < len(up) <= RAISED_SHARE * budget
+    # within its pool each resting pose keeps its best-supported cells
+    for r in np.unique(rest[up]):
+        pool = np.arange(n_table, n_table + n_top)[rest[n_table:] == r]
+        kept = up[rest[up] == r]
+        assert support[kept].min() >= np.sort(support[pool])[::-1][len(kept) - 1]
+
+
 def _nearest(cand, model, gt_pose, diameter):
     """Index of the hypothesis nearest to gt_pose (ADD-S over model points) and its ADD-S / diameter."""
     pts = model_points(model)[::7]
@@ -657,7 +682,7 @@ def test_stack_on_tops_adds_raised_hypotheses(scene):
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts]
     on = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=True, root_keep=None, polish=False))
-    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, polish=False))
+    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=False, root_keep=None, polish=False))
     lift = EstimatorConfig().max_lift
     raised = sum(int((z_ranges(on.unique[n], c["table"])[:, 0] > lift + 0.005).sum()) for n, c in on.hyp.cand.items())
     assert raised > 0
@@ -677,7 +702,7 @@ def test_raised_hypotheses_have_their_own_places_in_the_root_cull(scene):
     objs = [models[g.obj_id] for g in gts]
     k = 10
     on = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=True, root_keep=k, polish=False))
-    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=k, polish=False))
+    off = set_up(ds.observation(1, 0), objs, EstimatorConfig(stack_on_tops=False, root_keep=k, polish=False))
 
     def poses(c, sel):
         return sorted(tuple(np.round(c["table"][i, :3, :].reshape(-1), 6)) for i in np.flatnonzero(sel))
