@@ -46,7 +46,7 @@ def main():
     p.add_argument("--bop", required=True)
     p.add_argument("--method", default="cperch", help="one method or several, comma-separated")
     p.add_argument("--time-limit", type=float, default=30.0)
-    p.add_argument("--w", type=float, default=2.0)
+    p.add_argument("--w", type=float, default=None, help="the first search's w (default: the library's, 10 for the tree methods)")
     p.add_argument("--alpha", type=float, default=0.5)
     p.add_argument("--scenes", type=int, default=None, help="only the first N scenes")
     p.add_argument("--config", default="{}", help="JSON of further EstimatorConfig fields, e.g. '{\"max_lift\": 0}'")

@@ -47,11 +47,16 @@ class EstimatorConfig:
     method: "perch", "cperch" (clutter mode), "d2p" (PERCH guided by ``detections``), and the
     baselines "greedy" (best single-object pose per object) and "bficp" (brute-force ICP without
     rendering, Sec. 3.6.3).
-    w: suboptimality bound of Focal-MHA*. search_variant: the Improved MHA* variant of the tree
+    w: suboptimality bound of the first search (with ``anytime`` the later ones halve it towards
+    1); None (default): 10 for the tree methods, the thesis's value for PERCH and D2P (Sec. 5.2),
+    and 2 for "ransac-tree" and "ransac-greedy" (where its stacked-scene figures were measured).
+    At w = 2 the focal search completed no scene in 60 s on two of the three real frames; at 10
+    it completes one in 3-5 s on the YCB-V frames and then improves on it (BENCHMARKS.md, "A
+    first search at w = 10"). search_variant: the Improved MHA* variant of the tree
     searches (search.mha; cost <= w x the optimum for each, as its tests check on graphs with
     known optima): "focal" (default; its P-SET holds the states with g + h <= w x OPEN's least,
-    which with the zero anchor and a cheap first placement keeps deep states out: on the 8-object
-    LM-O frame no scene is completed in 60 s), "unconstrained" (all of OPEN is the P-SET: the
+    which with the zero anchor and a cheap first placement keeps deep states out unless w is
+    large), "unconstrained" (all of OPEN is the P-SET: the
     inadmissible heuristics reach complete scenes early) or "plus" (BENCHMARKS.md, real frames).
     grid_step: x-y discretisation (m); yaw_step_deg: yaw
     discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
@@ -94,12 +99,16 @@ class EstimatorConfig:
     collision_tolerance: how deep (m) one placed object's solid may reach into another's
     (``solids``: interior points read in the other's signed-distance volume; annotated real
     scenes reach 2.7 mm, BENCHMARKS.md); deeper successors are pruned before they are scored.
-    stack_on_tops: also hypothesise objects resting on observed
-    horizontal tops (another object's lid or box top). Off by
-    default: on the 10 synthetic side views (nothing stacked) it measured 0.857 against 0.943,
-    and on the real frames the search does not yet find the stacked scene it makes possible.
-    max_hypotheses: the most grid hypotheses that go on to ICP (per model and resting pose, those
-    whose footprint holds the most observed points). A cut from the time limit (2,000 per second)
+    stack_on_tops: also hypothesise objects resting on observed horizontal tops (another
+    object's lid or box top; they have places of their own in the grid budget and the root cull,
+    so the hypotheses on the table are those of a set-up without it). On by default since
+    2026-12-20: with w = 10 the real frames' YCB-V 2 potted meat can, resting on the sugar box,
+    is found (11 of 14 objects against 10); on 30 synthetic side views, where nothing is stacked,
+    it costs 2 of 109 objects (a large marker laid on the top of unmodelled clutter is cheaper
+    than its true pose), on 10 top-down views nothing (BENCHMARKS.md).
+    max_hypotheses: the most grid hypotheses resting on the table that go on to ICP (per model
+    and resting pose, those whose footprint holds the most observed points); with
+    ``stack_on_tops`` those on observed tops have RAISED_SHARE (a quarter) of it besides. A cut from the time limit (2,000 per second)
     was tried and taken out: on the real frames at 10 s it saved under 2 s and lost an object.
     polish: after the root cull, refine each survivor again by a wider 6-DoF ICP (25 iterations,
     3/4 of a grid and of a yaw step, twice max_tilt_deg) at the search's width, keeping whichever
@@ -139,7 +148,7 @@ class EstimatorConfig:
     """
 
     method: str = "cperch"
-    w: float = 2.0
+    w: float | None = None
     grid_step: float = 0.04
     yaw_step_deg: float = 22.5
     delta: float = 0.005
@@ -170,7 +179,7 @@ class EstimatorConfig:
     pre_render_keep: int | str | None = "auto"
     search_width: int | str | None = "auto"
     cull_width: int | str | None = "auto"
-    stack_on_tops: bool = False
+    stack_on_tops: bool = True
     polish: bool = True
     ransac_batch: int = 10
     ransac_trials: int = 500
@@ -186,6 +195,10 @@ class EstimatorConfig:
     ransac_icp: bool = False
     edge_search: str = "mha"
     existence_slack: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.w is None:
+            self.w = 2.0 if self.method in RANSAC_METHODS else 10.0
 
     def validate(self) -> None:
         if self.method not in METHODS:

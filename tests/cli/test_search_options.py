@@ -25,3 +25,17 @@ def test_ransac_tree_options_reach_the_config(command, tmp_path):
     assert config_of(parser.parse_args(base)).geometric_edge_support == EstimatorConfig().geometric_edge_support
     assert config_of(parser.parse_args(base + ["--search-variant", "unconstrained"])).search_variant == "unconstrained"
     assert config_of(parser.parse_args(base)).search_variant == EstimatorConfig().search_variant == "focal"
+
+
+@pytest.mark.parametrize("command", ["estimate", "submit"])
+def test_the_first_search_w_defaults_per_method(command, tmp_path):
+    """Unset, w is the thesis's 10 for the tree methods and 2 for RANSAC-Tree; given, it is kept."""
+    if command == "estimate":
+        base = [command, "--bop", str(tmp_path), "--scene-id", "1", "--im-id", "0", "--out", str(tmp_path / "r.csv")]
+    else:
+        base = [command, "--bop", str(tmp_path), "--server", "http://127.0.0.1:1", "--detach"]
+    parser = build_parser()
+    assert config_of(parser.parse_args(base)).w == EstimatorConfig().w == 10.0
+    assert config_of(parser.parse_args(base + ["--method", "ransac-tree"])).w == EstimatorConfig(method="ransac-tree").w == 2.0
+    assert config_of(parser.parse_args(base + ["--method", "ransac-tree", "--w", "4"])).w == 4.0
+    assert EstimatorConfig(method="perch", w=3).w == 3
