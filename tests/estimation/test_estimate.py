@@ -237,8 +237,10 @@ def test_expansion_budget_is_reproducible_and_never_an_error(scene):
     assert sorted(o["model"] for o in inc[-1]["objects"]) == sorted(o.model for o in b.objects)
     # each search checks its budget once per round of queues (3 here): it may overshoot by 2
     assert sum(r["expanded"] for r in a.stats["searches"]) <= 30 + 2 * len(a.stats["searches"])
-    small = _estimate(scene, method="greedy", max_hypotheses=300)
-    assert small.stats["hypotheses"] <= 300 and small.objects
+    from perch_jax.estimation.hypotheses import RAISED_SHARE
+
+    small = _estimate(scene, method="greedy", max_hypotheses=300)  # 300 on the table, a quarter more on tops
+    assert small.stats["hypotheses"] <= 300 * (1 + RAISED_SHARE) and small.objects
 
 
 def test_within_budget_keeps_the_best_supported():
@@ -722,7 +724,7 @@ def test_polish_never_raises_a_survivors_cost_and_reaches_what_the_set_up_icp_ca
     of its pose and its polished pose: each model's survivors cost no more, sorted, than without
     it, and some cost less. Its wider 6-DoF ICP brings a pose 14 degrees and 2.5 cm off the truth
     (ADD-S 0.095 d) within 0.05 d, where the set-up's own 6-DoF ICP (a quarter of a grid and a yaw
-    step) cannot. A polished pose rests within ``max_lift`` of the table."""
+    step) cannot. A polished pose rests within ``max_lift`` of the table or of the top it rests on."""
     from scipy.spatial.transform import Rotation
 
     from perch_jax.estimation import hypotheses as H
@@ -747,8 +749,9 @@ def test_polish_never_raises_a_survivors_cost_and_reaches_what_the_set_up_icp_ca
         lower += int((a < b - 1e-9).sum())
     assert lower > 0
 
-    def lowest(p, name):  # the largest |lowest point| of a model's survivors, table frame
-        return np.abs(H.z_ranges(p.unique[name], p.hyp.cand[name]["table"])[:, 0]).max()
+    def lowest(p, name):  # the largest |lowest point - what it rests on| of a model's survivors (the table or a top)
+        c = p.hyp.cand[name]
+        return np.abs(H.z_ranges(p.unique[name], c["table"])[:, 0] - c["z"]).max()
 
     for name in on.hyp.cand:  # the polished poses rest within max_lift (the set-up ICP's may tilt further)
         assert lowest(on, name) <= max(lowest(off, name), on.cfg.max_lift) + 1e-6, name
