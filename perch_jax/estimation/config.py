@@ -51,7 +51,7 @@ class EstimatorConfig:
     1); None (default): 10 for the tree methods, the thesis's value for PERCH and D2P (Sec. 5.2),
     and 2 for "ransac-tree" and "ransac-greedy" (where its stacked-scene figures were measured).
     At w = 2 the focal search completed no scene in 60 s on two of the three real frames; at 10
-    it completes one in 3-5 s on the YCB-V frames and then improves on it (BENCHMARKS.md, "A
+    it completes one within 5 s on the YCB-V frames and then improves on it (BENCHMARKS.md, "A
     first search at w = 10"). search_variant: the Improved MHA* variant of the tree
     searches (search.mha; cost <= w x the optimum for each, as its tests check on graphs with
     known optima): "focal" (default; its P-SET holds the states with g + h <= w x OPEN's least,
@@ -104,8 +104,8 @@ class EstimatorConfig:
     so the hypotheses on the table are those of a set-up without it). On by default since
     2026-12-20: with w = 10 the real frames' YCB-V 2 potted meat can, resting on the sugar box,
     is found (11 of 14 objects against 10); on 30 synthetic side views, where nothing is stacked,
-    it costs 2 of 109 objects (a large marker laid on the top of unmodelled clutter is cheaper
-    than its true pose), on 10 top-down views nothing (BENCHMARKS.md).
+    it costs 2 of 109 objects (a large marker laid on an observed top is cheaper than its true
+    pose), on 10 top-down views nothing (BENCHMARKS.md).
     max_hypotheses: the most grid hypotheses resting on the table that go on to ICP (per model
     and resting pose, those whose footprint holds the most observed points); with
     ``stack_on_tops`` those on observed tops have RAISED_SHARE (a quarter) of it besides. A cut from the time limit (2,000 per second)

@@ -382,7 +382,9 @@ def build_hypotheses(
     keep = _within_budget(grids, cfg.max_hypotheses)
     n_kept = sum(len(k) for k in keep.values())
     if n_kept < n_grid:
-        say(f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported {n_kept} per model")
+        say(
+            f"{n_grid} grid hypotheses exceed max_hypotheses={cfg.max_hypotheses}: kept the best-supported {n_kept} (shares per model and resting pose)"
+        )
     for name, m in models.items():
         rests, X, Y, A, _, Z = (v[keep[name]] for v in grids[name])
         if cfg.icp:
