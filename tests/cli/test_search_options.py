@@ -9,12 +9,16 @@ from perch_jax.cli.main import build_parser
 from perch_jax.estimation.config import EstimatorConfig
 
 
+def _base(command: str, tmp_path) -> list[str]:
+    """The required arguments of ``estimate`` (a local run) or ``submit`` (to a server, detached)."""
+    if command == "estimate":
+        return [command, "--bop", str(tmp_path), "--scene-id", "1", "--im-id", "0", "--out", str(tmp_path / "r.csv")]
+    return [command, "--bop", str(tmp_path), "--server", "http://127.0.0.1:1", "--detach"]
+
+
 @pytest.mark.parametrize("command", ["estimate", "submit"])
 def test_ransac_tree_options_reach_the_config(command, tmp_path):
-    if command == "estimate":
-        base = [command, "--bop", str(tmp_path), "--scene-id", "1", "--im-id", "0", "--out", str(tmp_path / "r.csv")]
-    else:
-        base = [command, "--bop", str(tmp_path), "--server", "http://127.0.0.1:1", "--detach"]
+    base = _base(command, tmp_path)
     parser = build_parser()
     opts = "--method ransac-tree --geometric-poses --geometric-edge-support 0.25 --edge-search lazy-wa --ransac-batch 7"
     args = parser.parse_args(base + opts.split())
@@ -30,10 +34,7 @@ def test_ransac_tree_options_reach_the_config(command, tmp_path):
 @pytest.mark.parametrize("command", ["estimate", "submit"])
 def test_the_first_search_w_defaults_per_method(command, tmp_path):
     """Unset, w is the thesis's 10 for the tree methods and 2 for RANSAC-Tree; given, it is kept."""
-    if command == "estimate":
-        base = [command, "--bop", str(tmp_path), "--scene-id", "1", "--im-id", "0", "--out", str(tmp_path / "r.csv")]
-    else:
-        base = [command, "--bop", str(tmp_path), "--server", "http://127.0.0.1:1", "--detach"]
+    base = _base(command, tmp_path)
     parser = build_parser()
     assert config_of(parser.parse_args(base)).w == EstimatorConfig().w == 10.0
     assert config_of(parser.parse_args(base + ["--method", "ransac-tree"])).w == EstimatorConfig(method="ransac-tree").w == 2.0
