@@ -1,7 +1,7 @@
 """RANSAC-Tree on stacked 6-DoF scenes (issue 13's bar): recall, the greedy baseline, the PAC bound.
 
     python benchmarks/stacked.py --bop DIR [--scenes 30] [--source drawn|ppf|fpfh] [--time-limit 60]
-        [--inliers 0.5] [--matches 60] [--config JSON] [--no-greedy] [--diagnose] [--only 3,24] [--json out.json]
+        [--inliers 0.5] [--matches 60] [--config JSON] [--no-greedy | --greedy-only] [--diagnose] [--only 3,24] [--json out.json]
 
 DIR is a BOP folder of ``perch-jax synth --scene stacked`` (it is generated there when absent:
 ``--generate N`` scenes, seed 11, 3-5 YCB-V objects, 0-2 clutter, no walls). Per scene both
@@ -117,6 +117,7 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds (the config may set time_limit null: none)")
     ap.add_argument("--config", default="{}", help="JSON of EstimatorConfig fields for both methods")
     ap.add_argument("--no-greedy", action="store_true")
+    ap.add_argument("--greedy-only", action="store_true", help="only the greedy baseline (no tree search)")
     ap.add_argument("--diagnose", action="store_true", help="per missed object: had the tree a candidate within 0.1 d?")
     ap.add_argument(
         "--only", help="comma-separated scene ids to estimate (the draws of the others still made, so each scene's are the full run's)"
@@ -143,7 +144,7 @@ def main(argv=None) -> int:
             continue
         objs = [models[g.obj_id] for g in gts]
         row = {"scene": s, "visible": [g.visib_fract for g in gts], "models": [models[g.obj_id].name for g in gts]}
-        for method in ("ransac-tree",) + (() if args.no_greedy else ("ransac-greedy",)):
+        for method in (() if args.greedy_only else ("ransac-tree",)) + (() if args.no_greedy else ("ransac-greedy",)):
             inc = []
             cfg = EstimatorConfig(**({"method": method, "time_limit": args.time_limit} | extra))
             t0 = time.perf_counter()
@@ -172,12 +173,13 @@ def main(argv=None) -> int:
                 row[method]["episodes"] = [{"pac": e["pac"], "all_right": ok} for e, ok in zip(eps, ok_at)]
                 row[method]["inlier_ratios"] = res.stats["pac"]["inlier_ratios"]
         rows.append(row)
-        r = row["ransac-tree"]
         g = row.get("ransac-greedy")
+        r = row.get("ransac-tree", g)  # --greedy-only: the greedy run's seconds and errors
         print(
-            f"scene {s}: tree {sum(e < 0.1 for e in r['errors'])}/{len(gts)}"
+            f"scene {s}: "
+            + (f"tree {sum(e < 0.1 for e in r['errors'])}/{len(gts)}" if "ransac-tree" in row else "")
             + (f" greedy {sum(e < 0.1 for e in g['errors'])}/{len(gts)}" if g else "")
-            + f" [{r['seconds']:.1f} s, {len(r['episodes'])} episodes, {r['status']}] visible {' '.join(f'{v:.2f}' for v in row['visible'])}"
+            + f" [{r['seconds']:.1f} s, {len(r.get('episodes', []))} episodes, {r['status']}] visible {' '.join(f'{v:.2f}' for v in row['visible'])}"
             f" errors {' '.join(f'{e:.3f}' for e in r['errors'])}"
             + (f" best candidates {' '.join(f'{e:.3f}' for e in r['best_candidate'])}" if "best_candidate" in r else ""),
             flush=True,
@@ -207,7 +209,7 @@ def main(argv=None) -> int:
             f"  seconds per scene: mean {np.mean([x['seconds'] for x in rs]):.1f}, median {np.median([x['seconds'] for x in rs]):.1f}"
             f"; candidates scored per scene: mean {np.mean([x['scored'] or 0 for x in rs]):.0f}"
         )
-    if args.diagnose:  # a miss is the candidates' (none within 0.1 d) or the search's / cost's
+    if args.diagnose and not args.greedy_only:  # a miss is the candidates' (none within 0.1 d) or the search's / cost's
         miss = [
             (bc < 0.1)
             for r in rows
@@ -217,6 +219,8 @@ def main(argv=None) -> int:
         print(
             f"missed targets: {len(miss)}; with a candidate within 0.1 d (search or cost): {sum(miss)}; without (candidates): {len(miss) - sum(miss)}"
         )
+    if args.greedy_only:
+        return 0
     k = max(len(r["ransac-tree"]["episodes"]) for r in rows)
     print("episode | scenes | all right | mean PAC bound")
     for e in range(k):

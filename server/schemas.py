@@ -167,6 +167,7 @@ class EstimatorOptions(BaseModel):
     geometric_edge_support: float | None = None
     geometric_matches: int | None = None
     ransac_icp: bool | None = None
+    grid_candidates: int | None = None
     edge_search: Literal["mha", "aee", "lazy-wa"] | None = None
     search_variant: Literal["focal", "plus", "unconstrained"] | None = None
     existence_slack: float | None = None

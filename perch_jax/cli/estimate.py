@@ -73,6 +73,10 @@ def add_search_options(x) -> None:
         "--geometric-edge-support", type=float, default=0.4,
         help="with --geometric-poses: keep a PPF pose only if at least this share of the pixels around its silhouette see the scene fall away (default 0.4; 0: off)",
     )  # fmt: skip
+    x.add_argument(
+        "--grid-candidates", type=int, default=None, metavar="N",
+        help="ransac-tree: also give each object the grid set-up's N cheapest hypotheses and N best-fitting as candidates (0: off; default: 10 with the geometric matches, 0 with --correspondences)",
+    )  # fmt: skip
 
 
 def config_of(args):
@@ -84,6 +88,7 @@ def config_of(args):
         method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
         detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step, ransac_batch=args.ransac_batch, seed=args.seed,
         edge_search=args.edge_search, search_variant=args.search_variant, geometric_poses=args.geometric_poses, geometric_edge_support=args.geometric_edge_support,
+        grid_candidates=args.grid_candidates,
     )  # fmt: skip
     if args.clutter is not None and args.method == "perch":
         cfg.method = "cperch"

@@ -139,6 +139,16 @@ class EstimatorConfig:
     for "ppf", 300 for "fpfh").
     ransac_icp: each batch's proposals are also refined by a local 6-DoF ICP against the frame
     (estimation.ransac.icp_refined) and both compete for the batch by fitness.
+    grid_candidates: the grid set-up C-PERCH searches (resting poses on the table and on observed
+    tops, ICP, the root cull and polish) also gives each object candidates, before the first
+    search: its ``grid_candidates`` cheapest alone and as many best-fitting on their unhidden
+    part (estimation.grid_candidates), a learner's candidates to the tree (not counted by the PAC
+    bound); 0: off; None (default, "auto"): 10 with the geometric source (no correspondences
+    given), 0 with given correspondences (GRID_CANDIDATES_AUTO). It places objects the geometric
+    matches miss (LM-O's can: no RANSAC candidate) and costs the grid set-up's time. Chosen on
+    the real frames (11 of 14 against 10) and 30 stacked scenes (PPF matches 0.827 against 0.769;
+    drawn 50 %-inlier matches 0.952 with it against 1.000 without, hence off when matches are
+    given; BENCHMARKS.md, "Grid candidates for RANSAC-Tree").
     edge_search: how each episode searches the tree: "mha" (default: Focal-MHA* at w, every
     successor batch of an expanded state scored given its objects), "aee" (ESP* + AEE*: edges at
     their cost alone, scored given the placed objects only where the search needs to know they hold,
@@ -193,6 +203,7 @@ class EstimatorConfig:
     geometric_edge_support: float = 0.4
     geometric_matches: int | None = None
     ransac_icp: bool = False
+    grid_candidates: int | None = None
     edge_search: str = "mha"
     existence_slack: float = 0.05
 
@@ -227,6 +238,9 @@ class EstimatorConfig:
             if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):
                 also = ' or "auto"' if f != "scoring_width" else ""
                 raise InputError(f, f"must be a whole number of pixels between 16 and 4096{also}, got {v!r}")
+        g = self.grid_candidates
+        if g is not None and (isinstance(g, bool) or not (isinstance(g, int) and g >= 0)):
+            raise InputError("grid_candidates", f"must be a whole number >= 0 (0: off) or None (auto), got {g!r}")
         for f in ("ransac_batch", "ransac_trials"):
             v = getattr(self, f)
             if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100_000):

@@ -13,7 +13,8 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   object's C-PERCH cost alone against the frame) become candidates. With ``cfg.geometric_poses``
   an object's second batch also holds PPF's distinct voted poses (the same fitness filter, among
   those around whose silhouette the scene falls away: ``cfg.geometric_edge_support``,
-  :mod:`~perch_jax.estimation.silhouette`).
+  :mod:`~perch_jax.estimation.silhouette`). With ``cfg.grid_candidates`` (by default with the
+  geometric source) each object's first batch is the grid set-up's cheapest hypotheses (:mod:`~perch_jax.estimation.grid_candidates`).
 - **Search** (Alg. 4). A state is a multiset of placed candidates (or "not found"); a successor
   adds one object in one of its candidates, its edge cost the C-PERCH cost given the objects
   placed (Eq. 4.2, normalised as Sec. 4.5.3; no lazy edges: there is no ICP). The tree keeps the
@@ -68,6 +69,7 @@ __all__ = [
 NOT_FOUND = -1
 MAX_PPF_REFERENCES = 2000  # per model and frame (see ppf_reference_step)
 PPF_POSE_CANDIDATES = 400  # distinct PPF poses rendered per model with cfg.geometric_poses
+GRID_CANDIDATES_AUTO = 10  # cfg.grid_candidates None with the geometric source (none with given matches)
 
 
 @dataclasses.dataclass
@@ -78,7 +80,7 @@ class CandidateSet:
     cid: str
     poses: np.ndarray
     fitness: np.ndarray
-    source: str  # "ransac", "ppf" (cfg.geometric_poses) or "given"
+    source: str  # "ransac", "ppf" (cfg.geometric_poses), "grid" (cfg.grid_candidates) or "given"
 
 
 class RansacTree:
@@ -307,7 +309,13 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         if not np.all(np.isfinite(P)):
             raise InputError("candidates", f"{model}: poses contain NaN or infinity")
         tree.add(model, P, "given")
-    if not sources and not candidates:
+    n_grid = cfg.grid_candidates if cfg.grid_candidates is not None else (GRID_CANDIDATES_AUTO if correspondences is None else 0)
+    if n_grid:  # the grid set-up's cheapest hypotheses, a learner's candidates (grid_candidates.py)
+        from perch_jax.estimation.grid_candidates import grid_candidates
+
+        for model, P in grid_candidates(frame, cfg, n_grid).items():
+            tree.add(model, P, "grid")
+    if not sources and not candidates and not any(tree.sets.values()):
         raise InputError("correspondences", "give correspondences or candidate poses for at least one model")
 
     pending: set = set()  # models whose PPF poses wait for their turn (after the first batches)
@@ -422,6 +430,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         "episodes": episodes,
         "expanded": sum(e["expanded"] for e in episodes),
         "edge_search": cfg.edge_search,
+        "grid_candidates": n_grid,  # per model, each of the two rankings (0: none)
         "candidates": {m: tree.n_candidates(m) for m in counts},
         "trials": {m: s.trials for m, s in sources.items()},
         "matches": {m: len(c) for m, c in corr.items()},

@@ -7,6 +7,8 @@ and the user-facing errors by field name.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -227,15 +229,17 @@ def test_without_correspondences_the_geometric_matches_are_used(stacked):
     cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=2)
     res = estimate(ds.observation(1, 0), objs, cfg, camera_from_table=ds.table(1, 0))
     st = res.stats
+    assert st["grid_candidates"] == 10  # None (auto): the grid set-up's candidates with the geometric source
     assert set(st["matches"]) == {m.name for m in objs} and all(3 <= n <= 100 for n in st["matches"].values())
     assert st["pac"]["estimated"] is True and all(0 <= r <= 1 for r in st["pac"]["inlier_ratios"].values())
     assert min(_errors(gts, models, res).values()) < 0.1
     # geometric_poses: each model's second batch (its turn after the first search) holds the
     # votes' distinct poses rendered, the ransac_batch cheapest alone kept, no two of them one pose
-    # by distinct_poses' relation, and that turn's RANSAC draws too (two batches' trials each)
+    # by distinct_poses' relation, and that turn's RANSAC draws too (two batches' trials each);
+    # grid candidates off, so that a model's batches are RANSAC's and PPF's only
     from perch_jax.estimation.ransac import distinct_poses
 
-    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=1 + len(objs), geometric_poses=True)
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=1 + len(objs), geometric_poses=True, grid_candidates=0)
     res2, tree = _estimate_with_tree(ds, objs, cfg)
     for m in objs:
         sets = tree.sets[m.name]
@@ -328,3 +332,42 @@ def test_the_tree_keeps_the_cheapest_admitted_candidates_and_the_edge_filter_hol
     assert ppf and all(np.all(support_shares(tree.scorer, cs.cid) >= 0.6) for cs in ppf)
     with pytest.raises(InputError, match="geometric_edge_support"):
         EstimatorConfig(method="ransac-tree", geometric_edge_support=1.5).validate()
+
+
+@pytest.fixture(scope="module")
+def tabletop(tmp_path_factory):
+    """Three demo objects resting on the table (the grid set-up's kind of scene)."""
+    from perch_jax.data.synth import SynthConfig, generate
+
+    root = tmp_path_factory.mktemp("tabletop")
+    generate(
+        root, SynthConfig(scenes=1, objects=(3, 3), clutter=(1, 1), models="demo", seed=3, wall_probability=0.0, width=320, height=240)
+    )
+    ds = BopDataset(root)
+    gts = ds.ground_truth(1, 0)
+    return ds, gts, {g.obj_id: ds.load_model(g.obj_id) for g in gts}
+
+
+def test_grid_candidates_place_an_object_no_correspondence_reaches(tabletop):
+    """cfg.grid_candidates: an object given no correspondences has no RANSAC candidate and, with
+    the option at its default (off where matches are given), is not found; with the grid set-up's cheapest hypotheses as candidates it is placed within ADD-S
+    0.1 d of the generator's truth, its grid batch holds at most 2 x grid_candidates poses
+    (cheapest first), and the objects with matches are still found."""
+    ds, gts, models = tabletop
+    corr = _drawn(ds, gts, models)
+    objs = [models[g.obj_id] for g in gts]
+    lone = models[gts[0].obj_id].name
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=2, ransac_trials=200)
+    without = estimate(ds.observation(1, 0), objs, cfg, correspondences=corr[1:], camera_from_table=ds.table(1, 0))
+    assert without.stats["grid_candidates"] == 0  # None (auto): off where correspondences are given
+    assert _errors(gts, models, without)[lone] == np.inf and lone in without.stats["not_found"]
+    n = 4
+    res, tree = _estimate_with_tree(ds, objs, dataclasses.replace(cfg, grid_candidates=n), correspondences=corr[1:])
+    err = _errors(gts, models, res)
+    assert all(e < 0.1 for e in err.values()), err
+    for m in objs:
+        grid = [cs for cs in tree.sets[m.name] if cs.source == "grid"]
+        assert len(grid) == 1 and 1 <= len(grid[0].poses) <= 2 * n
+        assert np.all(np.diff(grid[0].fitness) >= -1e-6)  # the set-up's ranking is the tree's cost alone
+    with pytest.raises(InputError, match="grid_candidates"):
+        EstimatorConfig(method="ransac-tree", grid_candidates=-1).validate()
