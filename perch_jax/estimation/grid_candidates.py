@@ -14,7 +14,7 @@ import numpy as np
 
 from perch_jax.errors import InputError
 from perch_jax.estimation.config import EstimatorConfig
-from perch_jax.estimation.hypotheses import root_costs
+from perch_jax.estimation.hypotheses import cheapest_and_best_fitting, root_costs
 from perch_jax.estimation.problem import Frame, build
 
 __all__ = ["grid_candidates"]
@@ -37,12 +37,9 @@ def grid_candidates(frame: Frame, cfg: EstimatorConfig, n: int) -> dict[str, np.
     out = {}
     for name, c in prob.hyp.cand.items():
         cost, fit = root_costs(prob.scorer, c["cid"], cfg)
-        ok = np.flatnonzero(np.isfinite(cost))
-        by_cost = ok[np.argsort(cost[ok], kind="stable")]
-        by_fit = ok[np.argsort(fit[ok], kind="stable")]
-        idx = list(dict.fromkeys([*by_cost[:n].tolist(), *by_fit[:n].tolist()]))
-        idx.sort(key=lambda i: cost[i])
-        out[name] = np.asarray(c["camera"])[np.asarray(idx, np.int64)].reshape(-1, 4, 4)
+        idx = cheapest_and_best_fitting(cost, fit, np.flatnonzero(np.isfinite(cost)), n)
+        idx = idx[np.argsort(cost[idx], kind="stable")]
+        out[name] = np.asarray(c["camera"])[idx].reshape(-1, 4, 4)
         prob.scorer.drop_candidates(c["cid"])
     prob.scorer.drop_scene(prob.scene)
     return out

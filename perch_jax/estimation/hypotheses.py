@@ -329,14 +329,19 @@ def best_at_root(scorer, cid: str, cfg, raised: np.ndarray | None = None) -> np.
     BENCHMARKS.md), so the table's survivors are those of a cull without ``stack_on_tops``.
     """
     cost, fit = root_costs(scorer, cid, cfg)
-
-    def best(idx, n):
-        return np.union1d(idx[np.argsort(cost[idx], kind="stable")[:n]], idx[np.argsort(fit[idx], kind="stable")[:n]])
-
     n = cfg.root_keep
     if raised is None or not raised.any() or raised.all():
-        return best(np.arange(len(cost)), n)
-    return np.union1d(best(np.flatnonzero(~raised), n), best(np.flatnonzero(raised), max(1, round(RAISED_SHARE * n))))
+        return cheapest_and_best_fitting(cost, fit, np.arange(len(cost)), n)
+    return np.union1d(
+        cheapest_and_best_fitting(cost, fit, np.flatnonzero(~raised), n),
+        cheapest_and_best_fitting(cost, fit, np.flatnonzero(raised), max(1, round(RAISED_SHARE * n))),
+    )
+
+
+def cheapest_and_best_fitting(cost: np.ndarray, fit: np.ndarray, idx: np.ndarray, n: int) -> np.ndarray:
+    """Increasing indices, among ``idx``, of the ``n`` cheapest by ``cost`` and the ``n`` best by
+    ``fit`` ((N,) each, as :func:`root_costs` gives them): the root cull's two rankings."""
+    return np.union1d(idx[np.argsort(cost[idx], kind="stable")[:n]], idx[np.argsort(fit[idx], kind="stable")[:n]])
 
 
 def build_hypotheses(
