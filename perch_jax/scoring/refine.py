@@ -185,6 +185,10 @@ def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iteratio
     Returns:
       motion: (B, 6) (rx, ry, rz, tx, ty, tz); matches: (B,) int32 correspondences; facing: (B,)
       int32 samples facing the camera.
+
+    Written componentwise, as :func:`icp_planar_points` is: XLA fuses the per-sample products
+    into the normal equations' sums, where (N, 6) matrix products per hypothesis did not (twice
+    as fast on 2 CPU cores, the same motions to float32 rounding; BENCHMARKS.md, "Set-up speed").
     """
     fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     max_dist, max_shift, max_lift, max_turn, max_tilt, damp = (limits[k] for k in range(6))
@@ -194,30 +198,55 @@ def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iteratio
     flat = scene.reshape(-1, 8)
     Wp = scene.shape[1]
 
+    X, Y, Z = pts_m[:, 0], pts_m[:, 1], pts_m[:, 2]
+    NX, NY, NZ = nrm_m[:, 0], nrm_m[:, 1], nrm_m[:, 2]
+
     def one(P):
-        pc = pts_m @ P[:3, :3].T + P[:3, 3]  # (N, 3) camera frame
-        nc = nrm_m @ P[:3, :3].T
-        ok0 = (jnp.sum(nc * pc, 1) < 0) & (pc[:, 2] > 1e-2)
-        pt = (pc - t) @ R  # table frame
-        o = (P[:3, 3] - t) @ R  # the model origin, table frame
+        # camera-frame samples and normals, componentwise (fuses into the reductions below)
+        pcx = P[0, 0] * X + P[0, 1] * Y + P[0, 2] * Z + P[0, 3]
+        pcy = P[1, 0] * X + P[1, 1] * Y + P[1, 2] * Z + P[1, 3]
+        pcz = P[2, 0] * X + P[2, 1] * Y + P[2, 2] * Z + P[2, 3]
+        ncx = P[0, 0] * NX + P[0, 1] * NY + P[0, 2] * NZ
+        ncy = P[1, 0] * NX + P[1, 1] * NY + P[1, 2] * NZ
+        ncz = P[2, 0] * NX + P[2, 1] * NY + P[2, 2] * NZ
+        ok0 = (ncx * pcx + ncy * pcy + ncz * pcz < 0) & (pcz > 1e-2)
+        dx, dy, dz = pcx - t[0], pcy - t[1], pcz - t[2]
+        # table frame, relative to the model origin o
+        o = (P[:3, 3] - t) @ R
+        ax = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz - o[0]
+        ay = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz - o[1]
+        az = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz - o[2]
 
         def step(m, _):
             Rm = _rotvec(m[:3])
-            q = (pt - o) @ Rm.T + o + m[3:]
-            qc = q @ R.T + t
-            zs = jnp.where(qc[:, 2] > 1e-3, qc[:, 2], 1.0)
-            u = jnp.round(fx * qc[:, 0] / zs + cx).astype(jnp.int32)
-            v = jnp.round(fy * qc[:, 1] / zs + cy).astype(jnp.int32)
-            inb = ok0 & (qc[:, 2] > 1e-3) & (u >= 0) & (u < Ws) & (v >= 0) & (v < Hs)
+            # q - o - m[3:] (the rotated offset) and q itself, table frame
+            bx = Rm[0, 0] * ax + Rm[0, 1] * ay + Rm[0, 2] * az
+            by = Rm[1, 0] * ax + Rm[1, 1] * ay + Rm[1, 2] * az
+            bz = Rm[2, 0] * ax + Rm[2, 1] * ay + Rm[2, 2] * az
+            qx, qy, qz = bx + o[0] + m[3], by + o[1] + m[4], bz + o[2] + m[5]
+            cxq = R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * qz + t[0]
+            cyq = R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * qz + t[1]
+            czq = R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * qz + t[2]
+            zs = jnp.where(czq > 1e-3, czq, 1.0)
+            u = jnp.round(fx * cxq / zs + cx).astype(jnp.int32)
+            v = jnp.round(fy * cyq / zs + cy).astype(jnp.int32)
+            inb = ok0 & (czq > 1e-3) & (u >= 0) & (u < Ws) & (v >= 0) & (v < Hs)
             ob = flat[(jnp.clip(v, 0, Hs - 1) + pad) * Wp + jnp.clip(u, 0, Ws - 1) + pad]
-            e = qc - ob[:, :3]
-            close = inb & (ob[:, 6] > 0.5) & (jnp.sum(e * e, 1) < max_dist * max_dist)
-            r = jnp.sum(e * ob[:, 3:6], 1)
-            nt = ob[:, 3:6] @ R  # observed normals, table frame
-            J = jnp.concatenate([jnp.cross(q - o - m[3:], nt), nt], 1)  # (N, 6)
+            ex, ey, ez = cxq - ob[:, 0], cyq - ob[:, 1], czq - ob[:, 2]
+            nx, ny, nz = ob[:, 3], ob[:, 4], ob[:, 5]
+            close = inb & (ob[:, 6] > 0.5) & (ex * ex + ey * ey + ez * ez < max_dist * max_dist)
+            r = ex * nx + ey * ny + ez * nz
+            # observed normals, table frame
+            tx = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
+            ty = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
+            tz = R[0, 2] * nx + R[1, 2] * ny + R[2, 2] * nz
+            # Jacobian rows: (b x n_t, n_t)
+            J = (by * tz - bz * ty, bz * tx - bx * tz, bx * ty - by * tx, tx, ty, tz)
             wgt = close.astype(jnp.float32)
-            A = (J * wgt[:, None]).T @ J + damp * jnp.eye(6)
-            g = (J * wgt[:, None]).T @ r
+            WJ = [wgt * j for j in J]
+            S = {(a, b): jnp.sum(WJ[a] * J[b]) for a in range(6) for b in range(a, 6)}  # the 21 distinct entries
+            A = jnp.stack([jnp.stack([S[min(a, b), max(a, b)] for b in range(6)]) for a in range(6)]) + damp * jnp.eye(6)
+            g = jnp.stack([jnp.sum(WJ[a] * r) for a in range(6)])
             new = jnp.clip(m - jnp.linalg.solve(A, g), lo, -lo)
             return new, jnp.sum(close).astype(jnp.int32)
 
