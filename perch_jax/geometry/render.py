@@ -30,6 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from perch_jax.geometry.arrays import to_device
+
 # Patch sizes of the size classes. Class k rasterises meshlets whose triangles each cover at most
 # LADDER[k] pixel centres along u and along v; the ladder reaches the largest image side allowed.
 LADDER = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096, 6144, 8192)
@@ -459,14 +461,14 @@ def rasterize(tris, closed: bool, poses, intr, size: tuple[int, int], roi: tuple
     # Sized for ROIs of at least POOL_ROI_ROWS rows (or the image height): at scoring resolution
     # one pool shape per batch bucket, so the raster programs compiled for one scene serve others.
     buf = new_zbuffer(pool_rows((B + 1) * max(h, min(size[1], POOL_ROI_ROWS))), size[0])
-    poses_p = jnp.concatenate([poses, jnp.zeros((1, 4, 4), poses.dtype)], 0)
-    org = jnp.asarray(np.concatenate([np.asarray(origins, np.int32), np.zeros((1, 2), np.int32)]))
-    image = jnp.asarray(np.array(size, np.int32))
-    roi_a = jnp.asarray(np.array(roi, np.int32))
+    poses_p = to_device(np.concatenate([np.asarray(poses), np.zeros((1, 4, 4), np.float32)]).astype(np.float32))
+    org = to_device(np.concatenate([np.asarray(origins, np.int32), np.zeros((1, 2), np.int32)]))
+    image = to_device(np.array(size, np.int32))
+    roi_a = to_device(np.array(roi, np.int32))
     S = tris.shape[2]
     for K, items, tiles, tiled in work_lists(cls, S, spare=B + 1):
         buf = raster_items(buf, tris, poses_p, intr, image, roi_a, org, items, tiles, closed=closed, K=K, tiled=tiled)
-    return zbuffer_depth(buf, jnp.asarray(np.asarray(origins, np.int32)[:, 1]), n=B, roi=roi)
+    return zbuffer_depth(buf, to_device(np.asarray(origins, np.int32)[:, 1]), n=B, roi=roi)
 
 
 def intrinsics_array(camera) -> np.ndarray:
@@ -484,13 +486,13 @@ def render_full(meshlets: Meshlets, poses: np.ndarray, camera) -> np.ndarray:
     poses = np.asarray(poses, dtype=np.float32).reshape(-1, 4, 4)
     n = len(poses)
     size = (camera.width, camera.height)
-    intr = jnp.asarray(intrinsics_array(camera))
-    tris = jnp.asarray(meshlets.tris)
+    intr = to_device(intrinsics_array(camera))
+    tris = to_device(meshlets.tris)
     out = np.zeros((n, camera.height, camera.width), np.float32)
     for s0 in range(0, n, MAX_BATCH):
         chunk = poses[s0 : s0 + MAX_BATCH]
         nb = batch_bucket(len(chunk))
-        P = jnp.asarray(np.concatenate([chunk, np.repeat(chunk[:1], nb - len(chunk), 0)]))
+        P = to_device(np.concatenate([chunk, np.repeat(chunk[:1], nb - len(chunk), 0)]))
         cls, bbox = prepass(tris, P, intr, size=size, closed=meshlets.closed)
         roi, origins, empty = roi_for(np.asarray(bbox), size)
         if empty.all():

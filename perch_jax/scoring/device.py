@@ -38,6 +38,7 @@ import numpy as np
 
 from perch_jax.errors import DeviceFull
 from perch_jax.geometry import render as R
+from perch_jax.geometry.arrays import join_rows, to_device
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.scoring import cost as C
 
@@ -131,7 +132,7 @@ class Device:
             hit = self._models.get(model.content_hash)
             if hit is None:
                 ml = model.render.meshlets
-                hit = {"tris": jnp.asarray(ml.tris), "closed": ml.closed, "index": len(self._volumes)}
+                hit = {"tris": to_device(ml.tris), "closed": ml.closed, "index": len(self._volumes)}
                 self._models[model.content_hash] = hit
                 self._volumes.append(model.volume)
                 self._bank = None
@@ -155,7 +156,7 @@ class Device:
                 table = np.zeros((cap, 8), np.float32)
                 table[: len(rows)] = rows
                 table[len(rows) :, 1:4] = 1
-                self._bank = {"sdf": jnp.asarray(sdf), "table": jnp.asarray(table)}
+                self._bank = {"sdf": to_device(sdf), "table": to_device(table)}
             return self._bank
 
     # -- the batcher --------------------------------------------------------------------------
@@ -236,19 +237,14 @@ class Device:
             k_of = {id(x): k for k, x in enumerate(ctxs)}
             K = _bucket(len(ctxs), CONTEXT_BUCKETS)
             ctxs_p = ctxs + [ctxs[0]] * (K - len(ctxs))
-            if len(part) == 1:
-                depth, poses = part[0].depth, part[0].poses
-            else:
-                depth = jnp.concatenate([c.depth for c in part])
-                poses = jnp.concatenate([c.poses for c in part])
             origins = np.concatenate([c.origins for c in part])
             models = np.concatenate([np.full(len(c.origins), c.model, np.int32) for c in part])
             contexts = np.concatenate([np.full(len(c.origins), k_of[id(c.context)], np.int32) for c in part])
             total = len(origins)
             nb = R.batch_bucket(total)
-            if nb > total:  # pad with copies of the first row (their counts are dropped)
-                depth = jnp.concatenate([depth, jnp.broadcast_to(depth[:1], (nb - total, *depth.shape[1:]))])
-                poses = jnp.concatenate([poses, jnp.broadcast_to(poses[:1], (nb - total, 4, 4))])
+            # joined, padded with copies of the first row (their counts are dropped)
+            depth, poses = join_rows([c.depth for c in part], nb), join_rows([c.poses for c in part], nb)
+            if nb > total:
                 origins = np.concatenate([origins, np.repeat(origins[:1], nb - total, 0)])
                 models = np.concatenate([models, np.repeat(models[:1], nb - total)])
                 contexts = np.concatenate([contexts, np.zeros(nb - total, np.int32)])
@@ -259,9 +255,9 @@ class Device:
 
             c0 = ctxs[0]
             out = C.edge_counts(
-                depth, jnp.asarray(origins), poses, jnp.asarray(models), jnp.asarray(contexts),
+                depth, to_device(origins), poses, to_device(models), to_device(contexts),
                 {"points": stack("points"), "valid": stack("valid")}, {"depth": stack("depth"), "residual": stack("residual")},
-                self.bank(), jnp.asarray(np.stack([x.params for x in ctxs_p]).astype(np.float32)),
+                self.bank(), to_device(np.stack([x.params for x in ctxs_p]).astype(np.float32)),
                 roi=tuple(depth.shape[1:]), radius=c0.radius, pad=c0.pad,
             )  # fmt: skip
             out = np.asarray(out).astype(np.int64)

@@ -25,12 +25,12 @@ import itertools
 import threading
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from perch_jax.errors import InputError, NotFoundError
 from perch_jax.geometry import render as R
+from perch_jax.geometry.arrays import join_rows, take_rows, to_device
 from perch_jax.geometry.camera import Camera
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.scene.observation import Observation, downsample, scoring_factor
@@ -44,12 +44,6 @@ __all__ = ["MAX_HYPOTHESES", "Placement", "ScoreRequest", "ScoreResult", "Scorer
 
 PAD = C.MAX_RADIUS
 MAX_HYPOTHESES = 1_000_000  # per request
-
-
-@jax.jit
-def _take(depth, origins, poses, idx):
-    """Rows ``idx`` (B,) of a candidate set's device arrays: (B, h, w), (B, 2) and (B, 4, 4)."""
-    return depth[idx], origins[idx], poses[idx]
 
 
 @dataclasses.dataclass
@@ -181,13 +175,13 @@ class Scorer:
         pts = cam.backproject(depth).transpose(2, 0, 1).astype(np.float32)
         pts[:, ~valid] = 0
         arrays = {
-            "points": jnp.asarray(np.pad(pts, ((0, 0), (PAD, PAD), (PAD, PAD)))),
-            "valid": jnp.asarray(np.pad(valid, PAD)),
+            "points": to_device(np.pad(pts, ((0, 0), (PAD, PAD), (PAD, PAD)))),
+            "valid": to_device(np.pad(valid, PAD)),
         }
         nrm, nok = observed_normals(pts, valid)
         normals = {
             "table": observed_table(
-                arrays["points"], jnp.asarray(np.pad(nrm, ((0, 0), (PAD, PAD), (PAD, PAD)))), jnp.asarray(np.pad(nok, PAD)), None
+                arrays["points"], to_device(np.pad(nrm, ((0, 0), (PAD, PAD), (PAD, PAD)))), to_device(np.pad(nok, PAD)), None
             )
         }
         handle = f"scene-{next(self._ids)}"
@@ -218,7 +212,7 @@ class Scorer:
     # -- rendering ----------------------------------------------------------------------------
 
     def _params(self, sc: _Scene, clutter: bool) -> jnp.ndarray:
-        return jnp.asarray(self._params_np(sc, clutter))
+        return to_device(self._params_np(sc, clutter))
 
     def _params_np(self, sc: _Scene, clutter: bool) -> np.ndarray:
         c = sc.camera
@@ -240,8 +234,8 @@ class Scorer:
         n = len(poses)
         nb = R.batch_bucket(n)
         P = np.concatenate([poses, np.repeat(poses[:1], nb - n, 0)]) if nb > n else poses
-        Pd = jnp.asarray(P.astype(np.float32))
-        intr = jnp.asarray(R.intrinsics_array(cam))
+        Pd = to_device(P.astype(np.float32))
+        intr = to_device(R.intrinsics_array(cam))
         cls, bbox = R.prepass(dev["tris"], Pd, intr, size=size, closed=dev["closed"])
         margin = max(sc.radius)
         roi, origins, empty = R.roi_for(np.asarray(bbox), size, margin=margin, floor=sc.roi.get(mid, (0, 0)))
@@ -295,7 +289,7 @@ class Scorer:
         st = sc.parents.get(key)
         if st is None or (need_residual and st["residual"] is None):
             depth = self.compose(sc.handle, parent)
-            st = {"depth": jnp.asarray(np.pad(depth, PAD, constant_values=np.inf)), "residual": None, "n_residual": 0}
+            st = {"depth": to_device(np.pad(depth, PAD, constant_values=np.inf)), "residual": None, "n_residual": 0}
             if need_residual:
                 st["residual"], st["n_residual"] = self._residual_set(sc, parent, depth)
             sc.parents[key] = st
@@ -303,13 +297,13 @@ class Scorer:
                 sc.parents.popitem(last=False)
         sc.parents.move_to_end(key)
         if st["residual"] is None:
-            st = dict(st, residual=jnp.zeros(st["depth"].shape, bool))
+            st = dict(st, residual=to_device(np.zeros(st["depth"].shape, bool)))
         return st
 
     def _residual_set(self, sc: _Scene, parent: list[Placement], depth: np.ndarray):
         """U: observed points outside every parent volume and unexplained by the parent render."""
         params = self._params(sc, False)
-        _, obs_out = C.scene_masks(jnp.asarray(depth), sc.arrays, params, radius=sc.radius, pad=PAD)
+        _, obs_out = C.scene_masks(to_device(depth), sc.arrays, params, radius=sc.radius, pad=PAD)
         h, w = depth.shape
         pts = sc.arrays["points"][:, PAD : PAD + h, PAD : PAD + w]
         valid = sc.arrays["valid"][PAD : PAD + h, PAD : PAD + w]
@@ -319,7 +313,7 @@ class Scorer:
             inv = C.volume_mask(
                 pts,
                 valid,
-                jnp.asarray(pl.matrix.astype(np.float32)),
+                to_device(pl.matrix.astype(np.float32)),
                 jnp.int32(self._dev[pl.model_id]["index"]),
                 bank,
                 jnp.float32(sc.delta),
@@ -414,8 +408,8 @@ class Scorer:
 
             cid = f"cands-{next(self._ids)}"
             self._cands[cid] = {
-                "scene": handle, "model": model_id, "depth": depth, "origins": jnp.asarray(padded(origins)),
-                "origins_np": origins, "poses": jnp.asarray(padded(P).astype(np.float32)), "poses_np": P, "roi": roi, "n": len(P),
+                "scene": handle, "model": model_id, "depth": depth, "origins": to_device(padded(origins)),
+                "origins_np": origins, "poses": to_device(padded(P).astype(np.float32)), "poses_np": P, "roi": roi, "n": len(P),
                 "boxes_np": boxes,
             }  # fmt: skip
             return cid
@@ -430,7 +424,7 @@ class Scorer:
             out_b.append(_drawn_boxes(np.asarray(rows)[:n], np.asarray(cols)[:n], origins[:n]))
             out_d.append(depth)  # padded to its bucket; only the last batch can be short
             out_o.append(origins[:n])
-        return jnp.concatenate(out_d), np.concatenate(out_o), np.concatenate(out_b)
+        return join_rows(out_d), np.concatenate(out_o), np.concatenate(out_b)
 
     def candidates(self, cid: str) -> dict:
         """A candidate set's internals (device arrays included); see candidate_boxes and
@@ -462,8 +456,8 @@ class Scorer:
             if idx.size == 0 or idx.min() < 0 or idx.max() >= c["n"] or np.any(np.diff(idx) <= 0):
                 raise InputError("indices", f"must be increasing unique candidate indices in [0, {c['n']})")
             nb = R.batch_bucket(len(idx))
-            pad = jnp.asarray(np.concatenate([idx, np.repeat(idx[:1], nb - len(idx))]).astype(np.int32))
-            depth, origins, poses = _take(c["depth"], c["origins"], c["poses"], pad)
+            pad = np.concatenate([idx, np.repeat(idx[:1], nb - len(idx))])
+            depth, origins, poses = (take_rows(c[k], pad) for k in ("depth", "origins", "poses"))
             new = f"cands-{next(self._ids)}"
             self._cands[new] = dict(
                 c, depth=depth, origins=origins, poses=poses, origins_np=c["origins_np"][idx], poses_np=c["poses_np"][idx],
@@ -492,7 +486,7 @@ class Scorer:
                 part = idx[s0 : s0 + R.MAX_BATCH]
                 nb = R.batch_bucket(len(part))
                 pad = np.concatenate([part, np.repeat(part[:1], nb - len(part))]) if nb > len(part) else part
-                depth, _, poses = _take(c["depth"], c["origins"], c["poses"], jnp.asarray(pad.astype(np.int32)))
+                depth, poses = take_rows(c["depth"], pad), take_rows(c["poses"], pad)
                 chunks.append(Chunk(depth, c["origins_np"][pad].astype(np.int32), poses, self._dev[c["model"]]["index"], len(part), ctx))
         out = np.zeros((len(idx), len(C.COUNTS)), np.int64)
         s0 = 0
@@ -529,12 +523,12 @@ class Scorer:
         """
         from perch_jax.scoring.refine import icp_planar_points
 
-        limits = jnp.asarray(np.array([max_dist, max_shift, max_turn, 1e-6], np.float32))
+        limits = to_device(np.array([max_dist, max_shift, max_turn, 1e-6], np.float32))
         centres = np.asarray(centres, np.float32)
         return self._icp_batches(
             handle, model_id, poses, camera_from_table, samples, 3,
             lambda pm, nm, P, pad, T, obs, intr: icp_planar_points(
-                pm, nm, jnp.asarray(P[pad]), jnp.asarray(centres[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD
+                pm, nm, to_device(P[pad]), to_device(centres[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD
             ),
         )  # fmt: skip
 
@@ -560,10 +554,10 @@ class Scorer:
         """
         from perch_jax.scoring.refine import icp_local_points
 
-        limits = jnp.asarray(np.array([max_dist, max_shift, max_lift, max_turn, max_tilt, 1e-6], np.float32))
+        limits = to_device(np.array([max_dist, max_shift, max_lift, max_turn, max_tilt, 1e-6], np.float32))
         return self._icp_batches(
             handle, model_id, poses, camera_from_table, samples, 6,
-            lambda pm, nm, P, pad, T, obs, intr: icp_local_points(pm, nm, jnp.asarray(P[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD),
+            lambda pm, nm, P, pad, T, obs, intr: icp_local_points(pm, nm, to_device(P[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD),
         )  # fmt: skip
 
     def _icp_batches(self, handle, model_id, poses, camera_from_table, samples: int, dof: int, run):
@@ -572,8 +566,8 @@ class Scorer:
         with self._lock:
             sc = self.scene(handle)
             pm, nm = self._surface_samples(model_id, samples)
-            intr = jnp.asarray(R.intrinsics_array(sc.camera))
-            T = jnp.asarray(np.asarray(camera_from_table, np.float32))
+            intr = to_device(R.intrinsics_array(sc.camera))
+            T = to_device(np.asarray(camera_from_table, np.float32))
             P = np.asarray(poses, np.float32).reshape(-1, 4, 4)
             N = len(P)
             motion = np.zeros((N, dof), np.float32)
@@ -597,7 +591,7 @@ class Scorer:
         if key not in self._samples:
             m = self.model(model_id)
             pts, face = sample_surface(m.mesh, samples, np.random.default_rng(0))
-            self._samples[key] = (jnp.asarray(pts.astype(np.float32)), jnp.asarray(m.mesh.face_normals[face].astype(np.float32)))
+            self._samples[key] = (to_device(pts.astype(np.float32)), to_device(m.mesh.face_normals[face].astype(np.float32)))
         return self._samples[key]
 
     def evaluate(self, handle: str, placements) -> dict:
@@ -608,7 +602,7 @@ class Scorer:
             for p in pls:
                 self.model(p.model_id)
             depth = self.compose(handle, pls)
-            ren_out, obs_out = C.scene_masks(jnp.asarray(depth), sc.arrays, self._params(sc, False), radius=sc.radius, pad=PAD)
+            ren_out, obs_out = C.scene_masks(to_device(depth), sc.arrays, self._params(sc, False), radius=sc.radius, pad=PAD)
             return {
                 "j_r": int(ren_out.sum()),
                 "j_o": int(obs_out.sum()),
