@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from perch_jax.geometry.arrays import to_device
+from perch_jax.geometry.arrays import join_rows, to_device
 
 # Patch sizes of the size classes. Class k rasterises meshlets whose triangles each cover at most
 # LADDER[k] pixel centres along u and along v; the ladder reaches the largest image side allowed.
@@ -461,7 +461,7 @@ def rasterize(tris, closed: bool, poses, intr, size: tuple[int, int], roi: tuple
     # Sized for ROIs of at least POOL_ROI_ROWS rows (or the image height): at scoring resolution
     # one pool shape per batch bucket, so the raster programs compiled for one scene serve others.
     buf = new_zbuffer(pool_rows((B + 1) * max(h, min(size[1], POOL_ROI_ROWS))), size[0])
-    poses_p = to_device(np.concatenate([np.asarray(poses), np.zeros((1, 4, 4), np.float32)]).astype(np.float32))
+    poses_p = join_rows([poses, to_device(np.zeros((1, 4, 4), np.float32))])  # the spare pose of padded items
     org = to_device(np.concatenate([np.asarray(origins, np.int32), np.zeros((1, 2), np.int32)]))
     image = to_device(np.array(size, np.int32))
     roi_a = to_device(np.array(roi, np.int32))

@@ -80,6 +80,45 @@ def observed_table(scene_pts, scene_nrm, scene_ok, T_ct):
     )
 
 
+def _facing(P, pts_m, nrm_m):
+    """Camera-frame samples (px, py, pz) (N,) each of pose P (4, 4), and which face the camera
+    (N,) bool, written componentwise (XLA fuses them into the ICP's sums)."""
+    X, Y, Z = pts_m[:, 0], pts_m[:, 1], pts_m[:, 2]
+    px = P[0, 0] * X + P[0, 1] * Y + P[0, 2] * Z + P[0, 3]
+    py = P[1, 0] * X + P[1, 1] * Y + P[1, 2] * Z + P[1, 3]
+    pz = P[2, 0] * X + P[2, 1] * Y + P[2, 2] * Z + P[2, 3]
+    nxc = P[0, 0] * nrm_m[:, 0] + P[0, 1] * nrm_m[:, 1] + P[0, 2] * nrm_m[:, 2]
+    nyc = P[1, 0] * nrm_m[:, 0] + P[1, 1] * nrm_m[:, 1] + P[1, 2] * nrm_m[:, 2]
+    nzc = P[2, 0] * nrm_m[:, 0] + P[2, 1] * nrm_m[:, 1] + P[2, 2] * nrm_m[:, 2]
+    return px, py, pz, (nxc * px + nyc * py + nzc * pz < 0) & (pz > 1e-2)
+
+
+def _associate(qx, qy, qz, ok0, T_ct, scene, intr, max_dist, pad):
+    """Projective data association of table-frame samples (N,) each: each is projected into the
+    observed image and paired with the observed point at its pixel. Returns (close (N,) bool: a
+    pair within ``max_dist``, r (N,) the point-to-plane residual, (tx, ty, tz) the observed
+    normals in the table frame)."""
+    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
+    R, t = T_ct[:3, :3], T_ct[:3, 3]
+    Hs, Ws, Wp = scene.shape[0] - 2 * pad, scene.shape[1] - 2 * pad, scene.shape[1]
+    cxq = R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * qz + t[0]
+    cyq = R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * qz + t[1]
+    czq = R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * qz + t[2]
+    zs = jnp.where(czq > 1e-3, czq, 1.0)
+    u = jnp.round(fx * cxq / zs + cx).astype(jnp.int32)
+    v = jnp.round(fy * cyq / zs + cy).astype(jnp.int32)
+    inb = ok0 & (czq > 1e-3) & (u >= 0) & (u < Ws) & (v >= 0) & (v < Hs)
+    o = scene.reshape(-1, 8)[(jnp.clip(v, 0, Hs - 1) + pad) * Wp + jnp.clip(u, 0, Ws - 1) + pad]
+    ex, ey, ez = cxq - o[:, 0], cyq - o[:, 1], czq - o[:, 2]
+    nx, ny, nz = o[:, 3], o[:, 4], o[:, 5]
+    close = inb & (o[:, 6] > 0.5) & (ex * ex + ey * ey + ez * ez < max_dist * max_dist)
+    r = ex * nx + ey * ny + ez * nz
+    tx = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
+    ty = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
+    tz = R[0, 2] * nx + R[1, 2] * ny + R[2, 2] * nz
+    return close, r, (tx, ty, tz)
+
+
 @functools.partial(jax.jit, static_argnames=("iterations", "pad"))
 def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *, iterations, pad):
     """Planar projective point-to-plane ICP of model surface samples, no rendering needed.
@@ -98,22 +137,11 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
       motion: (B, 3) (dx, dy, dyaw); matches: (B,) int32 correspondences; facing: (B,) int32
       samples facing the camera.
     """
-    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     max_dist, max_shift, max_turn, damp = limits[0], limits[1], limits[2], limits[3]
     R, t = T_ct[:3, :3], T_ct[:3, 3]
-    Hs, Ws = scene.shape[0] - 2 * pad, scene.shape[1] - 2 * pad
-    flat = scene.reshape(-1, 8)
-    Wp = scene.shape[1]
-    X, Y, Z = pts_m[:, 0], pts_m[:, 1], pts_m[:, 2]
 
     def one(P, c):
-        px = P[0, 0] * X + P[0, 1] * Y + P[0, 2] * Z + P[0, 3]
-        py = P[1, 0] * X + P[1, 1] * Y + P[1, 2] * Z + P[1, 3]
-        pz = P[2, 0] * X + P[2, 1] * Y + P[2, 2] * Z + P[2, 3]
-        nxc = P[0, 0] * nrm_m[:, 0] + P[0, 1] * nrm_m[:, 1] + P[0, 2] * nrm_m[:, 2]
-        nyc = P[1, 0] * nrm_m[:, 0] + P[1, 1] * nrm_m[:, 1] + P[1, 2] * nrm_m[:, 2]
-        nzc = P[2, 0] * nrm_m[:, 0] + P[2, 1] * nrm_m[:, 1] + P[2, 2] * nrm_m[:, 2]
-        ok0 = (nxc * px + nyc * py + nzc * pz < 0) & (pz > 1e-2)
+        px, py, pz, ok0 = _facing(P, pts_m, nrm_m)
         dxc, dyc, dzc = px - t[0], py - t[1], pz - t[2]
         tx = R[0, 0] * dxc + R[1, 0] * dyc + R[2, 0] * dzc
         ty = R[0, 1] * dxc + R[1, 1] * dyc + R[2, 1] * dzc
@@ -125,20 +153,7 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
             cs, sn = jnp.cos(th), jnp.sin(th)
             qx = cs * rx - sn * ry + c[0] + dx
             qy = sn * rx + cs * ry + c[1] + dy
-            cxq = R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * tz + t[0]
-            cyq = R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * tz + t[1]
-            czq = R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * tz + t[2]
-            zs = jnp.where(czq > 1e-3, czq, 1.0)
-            u = jnp.round(fx * cxq / zs + cx).astype(jnp.int32)
-            v = jnp.round(fy * cyq / zs + cy).astype(jnp.int32)
-            inb = ok0 & (czq > 1e-3) & (u >= 0) & (u < Ws) & (v >= 0) & (v < Hs)
-            o = flat[(jnp.clip(v, 0, Hs - 1) + pad) * Wp + jnp.clip(u, 0, Ws - 1) + pad]
-            ex, ey, ez = cxq - o[:, 0], cyq - o[:, 1], czq - o[:, 2]
-            nx, ny, nz = o[:, 3], o[:, 4], o[:, 5]
-            close = inb & (o[:, 6] > 0.5) & (ex * ex + ey * ey + ez * ez < max_dist * max_dist)
-            r = ex * nx + ey * ny + ez * nz
-            ntx = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
-            nty = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
+            close, r, (ntx, nty, _) = _associate(qx, qy, tz, ok0, T_ct, scene, intr, max_dist, pad)
             jt = ntx * (-(sn * rx + cs * ry)) + nty * (cs * rx - sn * ry)
             wgt = close.astype(jnp.float32)
             J = (ntx, nty, jt)
@@ -190,26 +205,12 @@ def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iteratio
     into the normal equations' sums, where (N, 6) matrix products per hypothesis did not (twice
     as fast on 2 CPU cores, the same motions to float32 rounding; BENCHMARKS.md, "Set-up speed").
     """
-    fx, fy, cx, cy = intr[0], intr[1], intr[2], intr[3]
     max_dist, max_shift, max_lift, max_turn, max_tilt, damp = (limits[k] for k in range(6))
     lo = jnp.stack([-max_tilt, -max_tilt, -max_turn, -max_shift, -max_shift, -max_lift])
     R, t = T_ct[:3, :3], T_ct[:3, 3]
-    Hs, Ws = scene.shape[0] - 2 * pad, scene.shape[1] - 2 * pad
-    flat = scene.reshape(-1, 8)
-    Wp = scene.shape[1]
-
-    X, Y, Z = pts_m[:, 0], pts_m[:, 1], pts_m[:, 2]
-    NX, NY, NZ = nrm_m[:, 0], nrm_m[:, 1], nrm_m[:, 2]
 
     def one(P):
-        # camera-frame samples and normals, componentwise (fuses into the reductions below)
-        pcx = P[0, 0] * X + P[0, 1] * Y + P[0, 2] * Z + P[0, 3]
-        pcy = P[1, 0] * X + P[1, 1] * Y + P[1, 2] * Z + P[1, 3]
-        pcz = P[2, 0] * X + P[2, 1] * Y + P[2, 2] * Z + P[2, 3]
-        ncx = P[0, 0] * NX + P[0, 1] * NY + P[0, 2] * NZ
-        ncy = P[1, 0] * NX + P[1, 1] * NY + P[1, 2] * NZ
-        ncz = P[2, 0] * NX + P[2, 1] * NY + P[2, 2] * NZ
-        ok0 = (ncx * pcx + ncy * pcy + ncz * pcz < 0) & (pcz > 1e-2)
+        pcx, pcy, pcz, ok0 = _facing(P, pts_m, nrm_m)
         dx, dy, dz = pcx - t[0], pcy - t[1], pcz - t[2]
         # table frame, relative to the model origin o
         o = (P[:3, 3] - t) @ R
@@ -224,22 +225,7 @@ def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iteratio
             by = Rm[1, 0] * ax + Rm[1, 1] * ay + Rm[1, 2] * az
             bz = Rm[2, 0] * ax + Rm[2, 1] * ay + Rm[2, 2] * az
             qx, qy, qz = bx + o[0] + m[3], by + o[1] + m[4], bz + o[2] + m[5]
-            cxq = R[0, 0] * qx + R[0, 1] * qy + R[0, 2] * qz + t[0]
-            cyq = R[1, 0] * qx + R[1, 1] * qy + R[1, 2] * qz + t[1]
-            czq = R[2, 0] * qx + R[2, 1] * qy + R[2, 2] * qz + t[2]
-            zs = jnp.where(czq > 1e-3, czq, 1.0)
-            u = jnp.round(fx * cxq / zs + cx).astype(jnp.int32)
-            v = jnp.round(fy * cyq / zs + cy).astype(jnp.int32)
-            inb = ok0 & (czq > 1e-3) & (u >= 0) & (u < Ws) & (v >= 0) & (v < Hs)
-            ob = flat[(jnp.clip(v, 0, Hs - 1) + pad) * Wp + jnp.clip(u, 0, Ws - 1) + pad]
-            ex, ey, ez = cxq - ob[:, 0], cyq - ob[:, 1], czq - ob[:, 2]
-            nx, ny, nz = ob[:, 3], ob[:, 4], ob[:, 5]
-            close = inb & (ob[:, 6] > 0.5) & (ex * ex + ey * ey + ez * ez < max_dist * max_dist)
-            r = ex * nx + ey * ny + ez * nz
-            # observed normals, table frame
-            tx = R[0, 0] * nx + R[1, 0] * ny + R[2, 0] * nz
-            ty = R[0, 1] * nx + R[1, 1] * ny + R[2, 1] * nz
-            tz = R[0, 2] * nx + R[1, 2] * ny + R[2, 2] * nz
+            close, r, (tx, ty, tz) = _associate(qx, qy, qz, ok0, T_ct, scene, intr, max_dist, pad)
             # Jacobian rows: (b x n_t, n_t)
             J = (by * tz - bz * ty, bz * tx - bx * tz, bx * ty - by * tx, tx, ty, tz)
             wgt = close.astype(jnp.float32)
