@@ -154,7 +154,10 @@ class EstimatorConfig:
     their cost alone, scored given the placed objects only where the search needs to know they hold,
     estimation.edge_existence) or "lazy-wa" (its baseline, Lazy WA* at w = 1); existence_slack: an
     edge exists for "aee"/"lazy-wa" when its cost given the placed objects is at most its cost
-    alone plus this.
+    alone plus this. ransac_collisions (off): prune successors whose solid reaches over
+    ``collision_tolerance`` into a placed one's, as C-PERCH always does: physically possible
+    answers, measured no better (30 stacked scenes 0.817 against 0.837, a wrong pose placed first
+    blocks a right one; real frames 10 against 11; BENCHMARKS.md "Collisions in RANSAC-Tree").
     """
 
     method: str = "cperch"
@@ -206,6 +209,7 @@ class EstimatorConfig:
     grid_candidates: int | None = None
     edge_search: str = "mha"
     existence_slack: float = 0.05
+    ransac_collisions: bool = False
 
     def __post_init__(self) -> None:
         if self.w is None:
@@ -238,6 +242,8 @@ class EstimatorConfig:
             if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):
                 also = ' or "auto"' if f != "scoring_width" else ""
                 raise InputError(f, f"must be a whole number of pixels between 16 and 4096{also}, got {v!r}")
+        if not isinstance(self.ransac_collisions, bool):
+            raise InputError("ransac_collisions", f"must be true or false, got {self.ransac_collisions!r}")
         g = self.grid_candidates
         if g is not None and (isinstance(g, bool) or not (isinstance(g, int) and g >= 0)):
             raise InputError("grid_candidates", f"must be a whole number >= 0 (0: off) or None (auto), got {g!r}")

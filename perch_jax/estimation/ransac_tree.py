@@ -17,7 +17,9 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   geometric source) each object's first batch is the grid set-up's cheapest hypotheses (:mod:`~perch_jax.estimation.grid_candidates`).
 - **Search** (Alg. 4). A state is a multiset of placed candidates (or "not found"); a successor
   adds one object in one of its candidates, its edge cost the C-PERCH cost given the objects
-  placed (Eq. 4.2, normalised as Sec. 4.5.3; no lazy edges: there is no ICP). The tree keeps the
+  placed (Eq. 4.2, normalised as Sec. 4.5.3; no lazy edges: there is no ICP), with
+  ``cfg.ransac_collisions`` pruned where its solid reaches into a placed object's
+  (``cfg.collision_tolerance``, :mod:`~perch_jax.estimation.solids`). The tree keeps the
   monotone order (a successor may hide at most ``occlusion_tolerance`` of its visible pixels of
   the scene before it); ``cfg.contact`` (default) is the thesis's DAG variant, where a successor
   may hide placed objects (objects in contact). Each episode runs Focal-MHA* at w over the tree as
@@ -47,7 +49,7 @@ from collections import Counter
 import numpy as np
 
 from perch_jax.errors import InputError
-from perch_jax.estimation import edge_existence
+from perch_jax.estimation import edge_existence, solids
 from perch_jax.estimation.baselines import ransac_dive, ransac_greedy
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.correspondences import Correspondences
@@ -58,13 +60,7 @@ from perch_jax.estimation.tree import State
 from perch_jax.scoring.scorer import Placement, Scorer, edge_cost
 from perch_jax.search import Limits, Successors, improved_mha_star
 
-__all__ = [
-    "CandidateSource",
-    "RansacTree",
-    "estimate_ransac_tree",
-    "pac_of",
-    "rotation_angle",
-]  # CandidateSource, pac_of, rotation_angle from ransac
+__all__ = ["CandidateSource", "RansacTree", "estimate_ransac_tree", "pac_of", "rotation_angle"]  # 3 from ransac
 
 NOT_FOUND = -1
 MAX_PPF_REFERENCES = 2000  # per model and frame (see ppf_reference_step)
@@ -87,11 +83,13 @@ class RansacTree:
     """The search problem (``start``, ``is_goal``, ``successors``) over the candidates as they stand.
 
     A placement is (model, batch, index), index NOT_FOUND for "not found"; a state is a
-    :class:`~perch_jax.estimation.tree.State` of placements (multiset equality).
+    :class:`~perch_jax.estimation.tree.State` of placements (multiset equality). ``solid``:
+    {model: solids.Solid}, the models whose successors are pruned where their solid reaches more
+    than ``cfg.collision_tolerance`` into a placed one's (or one into theirs), as C-PERCH's are.
     """
 
-    def __init__(self, scorer: Scorer, scene, counts: Counter, cfg: EstimatorConfig, n_observed: int):
-        self.scorer, self.scene, self.counts, self.cfg = scorer, scene, counts, cfg
+    def __init__(self, scorer: Scorer, scene, counts: Counter, cfg: EstimatorConfig, n_observed: int, solid=None):
+        self.scorer, self.scene, self.counts, self.cfg, self.solid = scorer, scene, counts, cfg, solid or {}
         self.K = sum(counts.values())
         self.n_obs = n_observed
         self.sets: dict[str, list[CandidateSet]] = {m: [] for m in counts}
@@ -141,8 +139,9 @@ class RansacTree:
 
     def batch(self, s: State, model: str, b: int) -> tuple[dict, np.ndarray, np.ndarray]:
         """Batch b of ``model``'s candidates given the placements of ``s``: their counts, edge
-        costs and whether each may be a successor (memoised: a state expanded again in a later
-        episode costs nothing)."""
+        costs and whether each may be a successor: shown enough, no dearer than
+        ``max_edge_cost``, not colliding with a placed object (``solid``) and, in the monotone
+        tree, hiding little of the scene (memoised: a state expanded again costs nothing)."""
         key = (s.key, model, b)
         got = self.memo.get(key)
         if got is None:
@@ -151,6 +150,9 @@ class RansacTree:
             self.scored += len(self.sets[model][b].poses)
             cost = self._cost(k)
             keep = cfg.shown(k) & (cost <= cfg.max_edge_cost)
+            placed = [(self.solid[r[0]], self.pose(r)) for r in s.gids if r[2] != NOT_FOUND and r[0] in self.solid]
+            if placed and model in self.solid:
+                keep &= ~solids.colliding(self.solid[model], self.sets[model][b].poses, placed, cfg.collision_tolerance)
             if not cfg.contact:  # the monotone tree: a successor must not hide the scene before it
                 keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
             got = self.memo[key] = (k, cost, keep)
@@ -282,7 +284,8 @@ def frame_tree(frame: Frame, cfg: EstimatorConfig, correspondences=None, rng=Non
     width = search_width_of(frame.pre.observation.camera, list(frame.unique.values()), frame.pre.observation.depth, cfg)
     scene = frame.scorer.add_scene(frame.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width if width is None else width)
     counts = Counter(m.name for m in frame.models)
-    return RansacTree(frame.scorer, scene, counts, cfg, frame.scorer.scene(scene).n_observed), scene, corr, voted
+    solid = {n: solids.Solid.of(m.volume, m.radius) for n, m in frame.unique.items()} if cfg.ransac_collisions else None
+    return RansacTree(frame.scorer, scene, counts, cfg, frame.scorer.scene(scene).n_observed, solid), scene, corr, voted
 
 
 def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondences=None, candidates=None, on_incumbent=None) -> Result:

@@ -20,11 +20,12 @@ def _base(command: str, tmp_path) -> list[str]:
 def test_ransac_tree_options_reach_the_config(command, tmp_path):
     base = _base(command, tmp_path)
     parser = build_parser()
-    opts = "--method ransac-tree --geometric-poses --geometric-edge-support 0.25 --edge-search lazy-wa --ransac-batch 7 --grid-candidates 5"
+    opts = "--method ransac-tree --geometric-poses --geometric-edge-support 0.25 --edge-search lazy-wa --ransac-batch 7 --grid-candidates 5 --collisions"
     args = parser.parse_args(base + opts.split())
     cfg = config_of(args)
     assert (cfg.method, cfg.geometric_poses, cfg.edge_search, cfg.ransac_batch) == ("ransac-tree", True, "lazy-wa", 7)
-    assert cfg.geometric_edge_support == 0.25 and cfg.grid_candidates == 5
+    assert cfg.geometric_edge_support == 0.25 and cfg.grid_candidates == 5 and cfg.ransac_collisions is True
+    assert config_of(parser.parse_args(base)).ransac_collisions is EstimatorConfig().ransac_collisions is False
     assert config_of(parser.parse_args(base)).grid_candidates == EstimatorConfig().grid_candidates
     assert config_of(parser.parse_args(base)).geometric_poses is False
     assert config_of(parser.parse_args(base)).geometric_edge_support == EstimatorConfig().geometric_edge_support

@@ -371,3 +371,56 @@ def test_grid_candidates_place_an_object_no_correspondence_reaches(tabletop):
         assert np.all(np.diff(grid[0].fitness) >= -1e-6)  # the set-up's ranking is the tree's cost alone
     with pytest.raises(InputError, match="grid_candidates"):
         EstimatorConfig(method="ransac-tree", grid_candidates=-1).validate()
+
+
+def test_successors_that_reach_into_a_placed_object_are_pruned(stacked):
+    """RansacTree.batch with the models' solids: given an object placed at its true pose, a
+    candidate of a second object moved into it is no successor, one apart from it is as it was
+    without the solids. The reference is trimesh's signed distance of each solid's surface
+    samples to the other mesh: a candidate more than twice ``collision_tolerance`` inside must be
+    pruned, one with no sample inside at all must not."""
+    from collections import Counter
+
+    import trimesh
+
+    from perch_jax.estimation import solids
+    from perch_jax.estimation.ransac_tree import RansacTree
+    from perch_jax.estimation.tree import State
+    from perch_jax.scoring.scorer import Scorer
+
+    ds, gts, models = stacked
+    sc = Scorer()
+    scene = sc.add_scene(ds.observation(1, 0), delta=0.005, scoring_width=320)
+    cfg = EstimatorConfig(method="ransac-tree", max_edge_cost=100.0, min_visible=0.0)  # only collisions and 8 pixels prune
+    a, b = gts[0], gts[1]
+    ma, mb = models[a.obj_id], models[b.obj_id]
+    for m in (ma, mb):
+        sc.add_model(m, m.name)
+    t = np.linspace(0.0, 1.0, 41)  # b moved from its truth (0) to a's centre (1)
+    P = np.repeat(b.pose[None], len(t), 0)
+    P[:, :3, 3] += t[:, None] * (a.pose[:3, 3] - b.pose[:3, 3])
+    solid = {m.name: solids.Solid.of(m.volume, m.radius) for m in (ma, mb)}
+    counts = Counter({ma.name: 1, mb.name: 1})
+    kept = []
+    for s in (None, solid):
+        tree = RansacTree(sc, scene, counts, cfg, 1, s)
+        tree.add(ma.name, a.pose[None], "given")
+        tree.add(mb.name, P, "given")
+        assert np.array_equal(tree.sets[mb.name][0].poses, P)  # all kept, in their order
+        kept.append(tree.batch(State(((ma.name, 0, 0),)), mb.name, 0)[2])
+    pa, _ = sample_surface(ma.mesh, 400, np.random.default_rng(0))
+    pb, _ = sample_surface(mb.mesh, 400, np.random.default_rng(1))
+    depth = []
+    for T in P:
+        M_ab = np.linalg.inv(a.pose) @ T  # b's model frame -> a's
+        into_a = trimesh.proximity.signed_distance(ma.mesh, pb @ M_ab[:3, :3].T + M_ab[:3, 3]).max()
+        M_ba = np.linalg.inv(M_ab)
+        into_b = trimesh.proximity.signed_distance(mb.mesh, pa @ M_ba[:3, :3].T + M_ba[:3, 3]).max()
+        depth.append(max(into_a, into_b))
+    depth = np.array(depth)
+    deep, clear = depth > 2 * cfg.collision_tolerance, depth <= 0
+    assert (deep & kept[0]).any() and clear.any(), (depth, kept[0])  # the test decides something
+    assert not (kept[1] & deep).any(), (depth, kept)
+    assert np.array_equal(kept[1][clear], kept[0][clear])
+    with pytest.raises(InputError, match="ransac_collisions"):
+        EstimatorConfig(method="ransac-tree", ransac_collisions=1).validate()
