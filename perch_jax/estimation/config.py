@@ -48,11 +48,12 @@ class EstimatorConfig:
     baselines "greedy" (best single-object pose per object) and "bficp" (brute-force ICP without
     rendering, Sec. 3.6.3).
     w: suboptimality bound of the first search (with ``anytime`` the later ones halve it towards
-    1); None (default): 10 for the tree methods, the thesis's value for PERCH and D2P (Sec. 5.2),
-    and 2 for "ransac-tree" and "ransac-greedy" (where its stacked-scene figures were measured).
-    At w = 2 the focal search completed no scene in 60 s on two of the three real frames; at 10
-    it completes one within 5 s on the YCB-V frames and then improves on it (BENCHMARKS.md, "A
-    first search at w = 10"). search_variant: the Improved MHA* variant of the tree
+    1; RANSAC-Tree's episodes lower it by ``w_decrement``); None (default): 10, the thesis's value
+    for PERCH and D2P (Sec. 5.2). At w = 2 the focal search completed no scene in 60 s on two of
+    the three real frames; at 10 it completes one within 5 s on the YCB-V frames and then
+    improves on it (BENCHMARKS.md, "A first search at w = 10"). RANSAC-Tree's default was 2 until
+    2026-12-21: at 10 its LM-O search solves where 2 fell back, 30 stacked scenes gave 0.837
+    against 0.817 (PPF) and 1.000 as before (drawn matches; BENCHMARKS.md). search_variant: the Improved MHA* variant of the tree
     searches (search.mha; cost <= w x the optimum for each, as its tests check on graphs with
     known optima): "focal" (default; its P-SET holds the states with g + h <= w x OPEN's least,
     which with the zero anchor and a cheap first placement keeps deep states out unless w is
@@ -213,7 +214,7 @@ class EstimatorConfig:
 
     def __post_init__(self) -> None:
         if self.w is None:
-            self.w = 2.0 if self.method in RANSAC_METHODS else 10.0
+            self.w = 10.0
 
     def validate(self) -> None:
         if self.method not in METHODS:

@@ -35,10 +35,10 @@ def test_ransac_tree_options_reach_the_config(command, tmp_path):
 
 @pytest.mark.parametrize("command", ["estimate", "submit"])
 def test_the_first_search_w_defaults_per_method(command, tmp_path):
-    """Unset, w is the thesis's 10 for the tree methods and 2 for RANSAC-Tree; given, it is kept."""
+    """Unset, w is the thesis's 10 for every method (RANSAC-Tree too, since 2026-12-21); given, it is kept."""
     base = _base(command, tmp_path)
     parser = build_parser()
     assert config_of(parser.parse_args(base)).w == EstimatorConfig().w == 10.0
-    assert config_of(parser.parse_args(base + ["--method", "ransac-tree"])).w == EstimatorConfig(method="ransac-tree").w == 2.0
+    assert config_of(parser.parse_args(base + ["--method", "ransac-tree"])).w == EstimatorConfig(method="ransac-tree").w == 10.0
     assert config_of(parser.parse_args(base + ["--method", "ransac-tree", "--w", "4"])).w == 4.0
     assert EstimatorConfig(method="perch", w=3).w == 3
