@@ -171,6 +171,7 @@ class EstimatorOptions(BaseModel):
     edge_search: Literal["mha", "aee", "lazy-wa"] | None = None
     search_variant: Literal["focal", "plus", "unconstrained"] | None = None
     existence_slack: float | None = None
+    ransac_collisions: bool | None = None
 
 
 class CorrespondencesIn(BaseModel):

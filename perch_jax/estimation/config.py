@@ -52,10 +52,10 @@ class EstimatorConfig:
     for PERCH and D2P (Sec. 5.2). At w = 2 the focal search completed no scene in 60 s on two of
     the three real frames; at 10 it completes one within 5 s on the YCB-V frames and then
     improves on it (BENCHMARKS.md, "A first search at w = 10"). RANSAC-Tree's default was 2 until
-    2026-12-21: at 10 its LM-O search solves where 2 fell back, 30 stacked scenes gave 0.837
-    against 0.817 (PPF) and 1.000 as before (drawn matches; BENCHMARKS.md). search_variant: the Improved MHA* variant of the tree
-    searches (search.mha; cost <= w x the optimum for each, as its tests check on graphs with
-    known optima): "focal" (default; its P-SET holds the states with g + h <= w x OPEN's least,
+    2026-12-21: at 10 its LM-O search solves when its set-up leaves time, where 2 fell back; 30
+    stacked scenes gave 0.837 against 0.817 (PPF) and 1.000 as before (drawn matches;
+    BENCHMARKS.md). search_variant: the Improved MHA* variant of the tree searches (search.mha;
+    cost <= w x the optimum for each, as its tests check on graphs with known optima): "focal" (default; its P-SET holds the states with g + h <= w x OPEN's least,
     which with the zero anchor and a cheap first placement keeps deep states out unless w is
     large), "unconstrained" (all of OPEN is the P-SET: the
     inadmissible heuristics reach complete scenes early) or "plus" (BENCHMARKS.md, real frames).
@@ -158,7 +158,7 @@ class EstimatorConfig:
     alone plus this. ransac_collisions (off): prune successors whose solid reaches over
     ``collision_tolerance`` into a placed one's, as C-PERCH always does: physically possible
     answers, measured no better (30 stacked scenes 0.817 against 0.837, a wrong pose placed first
-    blocks a right one; real frames 10 against 11; BENCHMARKS.md "Collisions in RANSAC-Tree").
+    blocks a right one; real frames 10 against 11; BENCHMARKS.md "Collisions in RANSAC-Tree's tree").
     """
 
     method: str = "cperch"
