@@ -150,8 +150,8 @@ class RansacTree:
             self.scored += len(self.sets[model][b].poses)
             cost = self._cost(k)
             keep = cfg.shown(k) & (cost <= cfg.max_edge_cost)
-            placed = [(self.solid[r[0]], self.pose(r)) for r in s.gids if r[2] != NOT_FOUND and r[0] in self.solid]
-            if placed and model in self.solid:
+            if model in self.solid:  # cfg.ransac_collisions (frame_tree gives every model's solid, or none)
+                placed = [(self.solid[r[0]], self.pose(r)) for r in s.gids if r[2] != NOT_FOUND]
                 keep &= ~solids.colliding(self.solid[model], self.sets[model][b].poses, placed, cfg.collision_tolerance)
             if not cfg.contact:  # the monotone tree: a successor must not hide the scene before it
                 keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
