@@ -5,7 +5,7 @@
 
 Per real frame (LM-O 2/3, YCB-V 1/0 and 2/0, skipped when absent): the set-up RANSAC-Tree runs
 with ``geometric_poses`` (table found, PPF matches and voted poses per model), then per
-ground-truth model all its distinct PPF poses (``ransac_tree.ppf_pose_batch``, at most 400)
+ground-truth model all its distinct PPF poses (``geometric_source.ppf_pose_batch``, at most 400)
 rendered and scored alone at the search's width (the tree's fitness), each with its
 ``silhouette.support_share`` and ADD-S / d to the nearest instance of the model. Printed as a
 Markdown table: the poses within 0.1 d, their median support, the median support of the 10
@@ -27,6 +27,7 @@ from perch_jax.data.evaluate import model_points
 from perch_jax.estimation import problem
 from perch_jax.estimation import ransac_tree as RT
 from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.geometric_source import GeometricMatches, ppf_pose_batch
 from perch_jax.estimation.silhouette import support_shares
 
 FRAMES = (("lmo", 2, 3), ("ycbv", 1, 0), ("ycbv", 2, 0))
@@ -37,11 +38,12 @@ def frame_rows(ds: BopDataset, name: str, scene: int, im: int, cfg: EstimatorCon
     gts = ds.ground_truth(scene, im)
     models = {g.obj_id: ds.load_model(g.obj_id) for g in gts}
     fr = problem.prepare(ds.observation(scene, im), [models[g.obj_id] for g in gts], cfg)
-    tree, _, _, voted = RT.frame_tree(fr, cfg)
+    tree, _ = RT.frame_tree(fr, cfg)
+    geo = GeometricMatches(fr, cfg)
     rows = []
     for obj_id in dict.fromkeys(g.obj_id for g in gts):
         m = models[obj_id]
-        cs = tree.add(m.name, RT.ppf_pose_batch(m, voted[m.name]), "ppf")
+        cs = tree.add(m.name, ppf_pose_batch(m, geo.matches(m.name)[1]), "ppf")
         if cs is None:
             continue
         pts = model_points(m)

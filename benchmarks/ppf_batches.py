@@ -5,7 +5,7 @@
 The frame's set-up as RANSAC-Tree runs it with ``geometric_poses=True`` (table found, PPF
 matches and voted poses per model), then per ground-truth object: its first RANSAC batch
 (``4 x ransac_batch`` proposals, the ``ransac_batch`` cheapest alone kept) and its PPF batch
-(the distinct voted poses, at most ``ransac_tree.PPF_POSE_CANDIDATES``, the ``ransac_batch``
+(the distinct voted poses, at most ``geometric_source.PPF_POSE_CANDIDATES``, the ``ransac_batch``
 cheapest of those with silhouette support >= ``geometric_edge_support`` kept, as the estimator
 keeps them), each candidate's cost alone at the search's width (the tree's fitness) and ADD-S / diameter to the
 truth. Candidates far from the truth but cheaper than "not found" (``null_cost``) are successors
@@ -26,6 +26,7 @@ from perch_jax.data.evaluate import model_points
 from perch_jax.estimation import problem
 from perch_jax.estimation import ransac_tree as RT
 from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.geometric_source import GeometricMatches, ppf_pose_batch
 from perch_jax.estimation.ransac import CandidateSource
 from perch_jax.estimation.silhouette import admit_by_support
 
@@ -44,14 +45,16 @@ def main(argv=None) -> None:
     t0 = time.perf_counter()
     fr = problem.prepare(ds.observation(a.scene, a.im), [models[g.obj_id] for g in gts], cfg)
     rng = np.random.default_rng(cfg.seed)
-    tree, scene, corr, voted = RT.frame_tree(fr, cfg, rng=rng)
+    tree, scene = RT.frame_tree(fr, cfg)
+    geo = GeometricMatches(fr, cfg)
+    corr = {m.name: geo.matches(m.name)[0] for m in models.values()}
     print(f"set-up (table, PPF per model) {time.perf_counter() - t0:.1f} s; not found costs {cfg.null_cost}", flush=True)
     for g in gts:
         m = models[g.obj_id]
         mp = model_points(m)
         src = CandidateSource(corr[m.name], cfg, rng, m.diameter)
         first = tree.add(m.name, src.propose(4 * cfg.ransac_batch), "ransac", keep=cfg.ransac_batch)
-        V = RT.ppf_pose_batch(m, voted[m.name])
+        V = ppf_pose_batch(m, geo.matches(m.name)[1])
         ppf = tree.add(m.name, V, "ppf", keep=cfg.ransac_batch, admit=admit_by_support(fr.scorer, scene, cfg.geometric_edge_support))
         for name, cs in (("ransac", first), ("ppf", ppf)):
             if cs is None:

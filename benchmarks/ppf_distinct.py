@@ -4,7 +4,7 @@
 
 DIR: the stacked benchmark's scenes (benchmarks/stacked.py). Per target (scene:obj_id), PPF on
 the frame's object points as RANSAC-Tree runs it (the table from the generator, references
-strided as ransac_tree._correspondences_of does), then: how many of the 100 best matches are
+strided as geometric_source.GeometricMatches does), then: how many of the 100 best matches are
 within 1.5 cm of the truth; the first of the voted poses within ADD-S 0.1 d; the distinct poses
 (ransac.distinct_poses) rendered alone, and for N = 40, 100, 200, 400 the rank by fitness (the
 object's C-PERCH cost alone) of the first right one among the first N distinct. The default
@@ -25,8 +25,9 @@ from perch_jax.data.bop import BopDataset
 from perch_jax.data.evaluate import model_points
 from perch_jax.estimation import descriptors, ppf, problem, ransac
 from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.geometric_source import ppf_reference_step
 from perch_jax.estimation.problem import auto_search_width
-from perch_jax.estimation.ransac_tree import RansacTree, ppf_reference_step
+from perch_jax.estimation.ransac_tree import RansacTree
 
 MISSED = "2:17,6:18,8:17,9:9,9:17,11:7,14:17,16:1,16:19,19:17,19:7,20:18,21:5,24:5,25:18,27:11,29:19,30:18"
 

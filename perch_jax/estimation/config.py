@@ -129,7 +129,7 @@ class EstimatorConfig:
     "ppf" (point pair features voted per scene point) or "fpfh" (descriptors.py);
     geometric_poses (off): with "ppf", each object's second batch (its first turn of densification,
     after the first search) also holds the votes' distinct clustered poses (ransac.distinct_poses, at most
-    ransac_tree.PPF_POSE_CANDIDATES = 400 per model) rendered alone, the ``ransac_batch``
+    geometric_source.PPF_POSE_CANDIDATES = 400 per model) rendered alone, the ``ransac_batch``
     cheapest by the depth fitness kept, as a learner's candidates would be (not counted by the
     PAC bound); geometric_edge_support (0.4; 0: off): of those, only the poses with at least this
     share of their silhouette's decided ring pixels where the scene falls away compete for the

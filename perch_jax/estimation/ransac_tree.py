@@ -15,6 +15,7 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   those around whose silhouette the scene falls away: ``cfg.geometric_edge_support``,
   :mod:`~perch_jax.estimation.silhouette`). With ``cfg.grid_candidates`` (by default with the
   geometric source) each object's first batch is the grid set-up's cheapest hypotheses (:mod:`~perch_jax.estimation.grid_candidates`).
+  The turns of new candidates: :mod:`~perch_jax.estimation.candidate_updates`.
 - **Search** (Alg. 4). A state is a multiset of placed candidates (or "not found"); a successor
   adds one object in one of its candidates, its edge cost the C-PERCH cost given the objects
   placed (Eq. 4.2, normalised as Sec. 4.5.3; no lazy edges: there is no ICP), with
@@ -25,7 +26,8 @@ RANSAC candidates from model-to-scene correspondences (:mod:`perch_jax.estimatio
   may hide placed objects (objects in contact). Each episode runs Focal-MHA* at w over the tree as
   it stands, every edge cost scored before memoised (the thesis re-opens the expanded states;
   re-searching with the memo costs the same edges once and finds the same paths), then adds a
-  batch of candidates for the next object (round robin) and lowers w by ``cfg.w_decrement``
+  batch of candidates for the next object (round robin; within a round, the object whose
+  placement in the incumbent costs most first) and lowers w by ``cfg.w_decrement``
   (at least 1). Once there is an answer, an episode has half the time and expansions left; one
   that runs out of them raises w by ``w_decrement`` (at most ``cfg.w``) for the next.
   With ``cfg.edge_search`` "aee" or "lazy-wa" an episode is instead ESP* + AEE* (or Lazy WA*)
@@ -51,11 +53,10 @@ import numpy as np
 from perch_jax.errors import InputError
 from perch_jax.estimation import edge_existence, solids
 from perch_jax.estimation.baselines import ransac_dive, ransac_greedy
+from perch_jax.estimation.candidate_updates import CandidateUpdates
 from perch_jax.estimation.config import EstimatorConfig, ObjectEstimate, Result
-from perch_jax.estimation.correspondences import Correspondences
 from perch_jax.estimation.problem import Frame, search_width_of
-from perch_jax.estimation.ransac import CandidateSource, distinct_poses, icp_refined, pac_of, rotation_angle
-from perch_jax.estimation.silhouette import admit_by_support
+from perch_jax.estimation.ransac import CandidateSource, pac_of, rotation_angle
 from perch_jax.estimation.tree import State
 from perch_jax.scoring.scorer import Placement, Scorer, edge_cost
 from perch_jax.search import Limits, Successors, improved_mha_star
@@ -63,8 +64,6 @@ from perch_jax.search import Limits, Successors, improved_mha_star
 __all__ = ["CandidateSource", "RansacTree", "estimate_ransac_tree", "pac_of", "rotation_angle"]  # 3 from ransac
 
 NOT_FOUND = -1
-MAX_PPF_REFERENCES = 2000  # per model and frame (see ppf_reference_step)
-PPF_POSE_CANDIDATES = 400  # distinct PPF poses rendered per model with cfg.geometric_poses
 GRID_CANDIDATES_AUTO = 10  # cfg.grid_candidates None with the geometric source (none with given matches)
 
 
@@ -229,63 +228,24 @@ def objects_of(tree: RansacTree, frame: Frame, gids) -> list[ObjectEstimate]:
     return out
 
 
-def ppf_pose_batch(model, voted: np.ndarray) -> np.ndarray:
-    """(K, 4, 4) the distinct ones of a model's PPF voted poses (R, 4, 4), best first, at most
-    PPF_POSE_CANDIDATES: what ``geometric_poses`` renders for the model's PPF batch."""
-    return voted[distinct_poses(voted, model.mesh.bounding_box.centroid, model.diameter, limit=PPF_POSE_CANDIDATES)]
+def _incumbent(tree: RansacTree, frame: Frame, best: dict, w, seconds: float) -> dict:
+    """What ``on_incumbent`` is given for the answer ``best``, found at ``w``."""
+    return {
+        "cost": float(best["cost"]), "source": best["source"], "w": w, "episode": best["episode"], "seconds": seconds,
+        "pac": best["pac"], "candidates": {m: tree.n_candidates(m) for m in tree.counts},
+        "objects": [o.to_dict() for o in objects_of(tree, frame, best["gids"])],
+    }  # fmt: skip
 
 
-def ppf_reference_step(voxels: int) -> int:
-    """PPF's ref_step for a frame of ``voxels`` occupied scene voxels (on the model's grid): every
-    5th voxel a reference, at most MAX_PPF_REFERENCES in a large workspace (the votes grow with
-    the references, the pose clustering with their square). A budget over the frame's models
-    (1000 per model on the 8-model LM-O frame) cut its set-up from 37 to 28 s but left 1 RANSAC
-    candidate where 2000 gave 5, and no object found (BENCHMARKS.md, "PPF's distinct poses")."""
-    return max(5, math.ceil(voxels / MAX_PPF_REFERENCES))
-
-
-def _correspondences_of(frame: Frame, correspondences, cfg: EstimatorConfig, rng) -> tuple[dict, dict]:
-    """({model: Correspondences}, {model: (R, 4, 4) PPF poses, best first}): the given matches
-    (a dict or a list; no poses), else the geometric source's."""
-    if correspondences is None:
-        from perch_jax.estimation import descriptors, ppf
-
-        cam = frame.pre.observation.camera
-        depth = frame.pre.observation.depth
-        pts = cam.backproject(depth)[depth > 0]
-        if len(pts) < 3:
-            raise InputError("depth", "no object points above the table to match models to")
-        many = {} if cfg.geometric_matches is None else {"max_matches": cfg.geometric_matches}
-        if cfg.geometric == "fpfh":
-            return {name: descriptors.geometric(m, pts, rng=rng, **many) for name, m in frame.unique.items()}, {}
-        out, poses = {}, {}
-        for name, m in frame.unique.items():
-            n = len(descriptors.voxel_down(pts, ppf.PPF_VOXEL * m.diameter))
-            step = ppf_reference_step(n)
-            out[name], poses[name], _ = ppf.ppf_with_poses(m, pts, ref_step=step, rng=rng, **many)
-        return out, poses
-    items = correspondences.values() if isinstance(correspondences, dict) else correspondences
-    out = {}
-    for c in items:
-        if not isinstance(c, Correspondences):
-            raise InputError("correspondences", f"expected Correspondences, got {type(c).__name__}")
-        if c.model not in frame.unique:
-            raise InputError("correspondences.model", f"unknown model {c.model!r}")
-        out[c.model] = c
-    return out, {}
-
-
-def frame_tree(frame: Frame, cfg: EstimatorConfig, correspondences=None, rng=None) -> tuple[RansacTree, str, dict, dict]:
-    """The set-up RANSAC-Tree runs on a prepared frame: (an empty tree, its scene handle,
-    {model: Correspondences}, {model: PPF poses}) (see _correspondences_of), the frame scored at
-    the search's width as the grid methods' search is (``search_width``, "auto" as theirs)."""
-    rng = np.random.default_rng(cfg.seed) if rng is None else rng
-    corr, voted = _correspondences_of(frame, correspondences, cfg, rng)
+def frame_tree(frame: Frame, cfg: EstimatorConfig) -> tuple[RansacTree, str]:
+    """The set-up RANSAC-Tree runs on a prepared frame: (an empty tree, its scene handle), the
+    frame scored at the search's width as the grid methods' search is (``search_width``, "auto"
+    as theirs)."""
     width = search_width_of(frame.pre.observation.camera, list(frame.unique.values()), frame.pre.observation.depth, cfg)
     scene = frame.scorer.add_scene(frame.pre.observation, delta=cfg.delta, scoring_width=cfg.scoring_width if width is None else width)
     counts = Counter(m.name for m in frame.models)
     solid = {n: solids.Solid.of(m.volume, m.radius) for n, m in frame.unique.items()} if cfg.ransac_collisions else None
-    return RansacTree(frame.scorer, scene, counts, cfg, frame.scorer.scene(scene).n_observed, solid), scene, corr, voted
+    return RansacTree(frame.scorer, scene, counts, cfg, frame.scorer.scene(scene).n_observed, solid), scene
 
 
 def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondences=None, candidates=None, on_incumbent=None) -> Result:
@@ -302,9 +262,10 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
     say, t0 = frame.say, frame.t0
     deadline = None if cfg.time_limit is None else t0 + cfg.time_limit
     rng = np.random.default_rng(cfg.seed)
-    tree, scene, corr, voted = frame_tree(frame, cfg, correspondences, rng)
+    tree, scene = frame_tree(frame, cfg)
     counts = tree.counts
-    sources = {m: CandidateSource(c, cfg, rng, frame.unique[m].diameter) for m, c in corr.items()}
+    updates = CandidateUpdates(tree, frame, scene, cfg, rng, correspondences)
+    sources = updates.sources
     for model, poses in (candidates or {}).items():
         if model not in frame.unique:
             raise InputError("candidates", f"unknown model {model!r}")
@@ -318,44 +279,22 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
 
         for model, P in grid_candidates(frame, cfg, n_grid).items():
             tree.add(model, P, "grid")
-    if not sources and not candidates and not any(tree.sets.values()):
+    if updates.geo is None and not sources and not candidates and not any(tree.sets.values()):
         raise InputError("correspondences", "give correspondences or candidate poses for at least one model")
 
-    pending: set = set()  # models whose PPF poses wait for their turn (after the first batches)
-    edge_supported = admit_by_support(frame.scorer, scene, cfg.geometric_edge_support)  # PPF poses the scene ends around
-
-    def densify(model: str) -> int:
-        src = sources.get(model)
-        if src is None:
-            return 0
-        batches = []
-        if model in pending:
-            # with its first RANSAC densification, not instead of it: the votes' distinct poses (a
-            # learner's candidates, not counted by Eq. 6.1) rendered alone, the ransac_batch
-            # cheapest kept; after the first search, so that a frame of many models has an answer
-            # from the RANSAC candidates first
-            pending.discard(model)
-            P = np.array([p for p in ppf_pose_batch(frame.unique[model], voted[model]) if src.is_new(p, [])]).reshape(-1, 4, 4)
-            batches.append(tree.add(model, P, "ppf", keep=cfg.ransac_batch, admit=edge_supported))
-        P = src.propose(4 * cfg.ransac_batch)
-        if cfg.ransac_icp and len(P):  # each proposal and its ICP-refined pose compete by fitness
-            P = np.concatenate([P, icp_refined(frame.scorer, scene, model, P, frame.T_ct, frame.unique[model].diameter)])
-        batches.append(tree.add(model, P, "ransac", keep=cfg.ransac_batch))
-        for cs in filter(None, batches):
-            src.keep(cs.poses)
-        return sum(len(cs.poses) for cs in batches if cs is not None)
-
-    for model in counts:
-        densify(model)
+    for model in counts:  # the set-up's batches (the geometric matches computed)
+        updates.turn(model)
     if cfg.geometric_poses:
-        pending.update(voted)
+        updates.pending.update(updates.voted)
+    if not sources and not any(tree.sets.values()):
+        raise InputError("correspondences", "the geometric source matched no model and there are no other candidates")
     setup_seconds = time.perf_counter() - t0
     say(f"RANSAC-Tree: {sum(tree.n_candidates(m) for m in counts)} candidates of {len(counts)} models [{setup_seconds:.1f} s]")
 
     best, episodes, order = None, [], list(counts)
     w, left = cfg.w, cfg.max_expansions
     max_ep = cfg.ransac_episodes if cfg.ransac_episodes is not None else (None if (deadline or left) else 3 * len(order))
-    turn, stale = 0, 0
+    turns, stale, longest_turn = Counter(), 0, 0.0
     if cfg.method == "ransac-greedy":
         best = dict(ransac_greedy(tree), status="solved", bound=math.inf, lower_bound=0.0)
     memory = edge_existence.Memory()
@@ -385,13 +324,9 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         if left is not None:
             left -= expanded
         if gids is not None and (best is None or res.cost < best["cost"]):
-            best = {"gids": gids, "cost": res.cost, "pac": pac, "episode": ep["episode"]}
+            best = {"gids": gids, "cost": res.cost, "pac": pac, "episode": ep["episode"], "source": "search"}
             if on_incumbent is not None:
-                on_incumbent(
-                    {"cost": float(res.cost), "source": "search", "w": w, "episode": ep["episode"], "seconds": ep["seconds"],
-                     "pac": pac, "candidates": ep["candidates"],
-                     "objects": [o.to_dict() for o in objects_of(tree, frame, gids)]}
-                )  # fmt: skip
+                on_incumbent(_incumbent(tree, frame, best, w, ep["seconds"]))
         if best is not None and cfg.edge_search != "mha":  # exact on the lazy costs; nothing proven over the tree
             best.update(status=res.status, bound=math.inf, lower_bound=0.0)
         elif best is not None:
@@ -407,14 +342,21 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         out_of_time = deadline is not None and time.perf_counter() >= deadline
         if out_of_time or (left is not None and left <= 0) or (max_ep is not None and len(episodes) >= max_ep):
             break
-        # UPDATECANDIDATEPOSES for the next object with matches (round robin), then lower w
-        added = 0
-        for _ in range(len(order)):
-            model = order[turn % len(order)]
-            turn += 1
-            if model in sources:
-                added = densify(model)
-                break
+        # UPDATECANDIDATEPOSES, then lower w: a turn for an object of those with the fewest turns
+        # so far (round robin), the one whose placement in the incumbent costs most (not found:
+        # null_cost), so that in a short time limit the objects least explained have theirs first
+        need: dict = {}
+        for ref, _, c in tree.edge_terms(best["gids"] if best is not None else ()):
+            need[ref[0]] = max(need.get(ref[0], -math.inf), c)
+        waiting = [m for m in order if updates.has_turns(m)]
+        if waiting and deadline is not None and deadline - time.perf_counter() < longest_turn:
+            break  # no time for another turn and a search of what it adds
+        added, t_turn = 0, time.perf_counter()
+        if waiting:
+            model = min(waiting, key=lambda m: (turns[m], -need.get(m, 0.0)))
+            turns[model] += 1
+            added = updates.turn(model)
+        longest_turn = max(longest_turn, time.perf_counter() - t_turn)
         stale = 0 if added else stale + 1
         if stale >= 2 * len(order):  # two rounds in which RANSAC gave no new candidate for any object
             break
@@ -436,7 +378,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         "grid_candidates": n_grid,  # per model, each of the two rankings (0: none)
         "candidates": {m: tree.n_candidates(m) for m in counts},
         "trials": {m: s.trials for m, s in sources.items()},
-        "matches": {m: len(c) for m, c in corr.items()},
+        "matches": {m: len(src.corr) for m, src in sources.items()},
         "pac": pac_of(tree.counts, sources),  # over the candidates at the end
         "incumbent_episode": best.get("episode"),
         "hypotheses_scored": tree.scored,

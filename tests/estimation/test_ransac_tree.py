@@ -254,6 +254,40 @@ def test_without_correspondences_the_geometric_matches_are_used(stacked):
         EstimatorConfig(method="ransac-tree", geometric="sift").validate()
 
 
+def test_the_turn_goes_to_the_least_explained_object(stacked):
+    """The turn after episode 0 goes to the object whose placement in the incumbent (episode 0's
+    answer) costs most (not found: null_cost): its RANSAC draws are two batches', the others'
+    one. A model's geometric matches are the same whichever models were matched before it (its
+    own generator)."""
+    from collections import Counter
+
+    from perch_jax.estimation import problem
+    from perch_jax.estimation.geometric_source import GeometricMatches
+
+    ds, gts, models = stacked
+    objs = [models[g.obj_id] for g in gts]
+    names = list(dict.fromkeys(m.name for m in objs))
+    cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=2)
+    seen = []
+    res, tree = _estimate_with_tree(ds, objs, cfg, on_incumbent=seen.append)
+    inc = [e for e in seen if e["episode"] == 0][-1]  # the incumbent after episode 0
+    n_of = Counter(m.name for m in objs)
+
+    def need(n):  # the dearest edge of the model's objects in the incumbent (not found: null_cost)
+        got = [o["cost"] for o in inc["objects"] if o["model"] == n]
+        return max(got + [cfg.null_cost] * (n_of[n] - len(got)))
+
+    want = max(names, key=need)
+    assert res.stats["trials"] == {n: cfg.ransac_trials * (2 if n == want else 1) for n in names}
+
+    fr = problem.prepare(ds.observation(1, 0), objs, cfg, camera_from_table=ds.table(1, 0))
+    alone = GeometricMatches(fr, cfg).matches(names[1])[0]
+    after = GeometricMatches(fr, cfg)
+    after.matches(names[0])
+    again = after.matches(names[1])[0]
+    assert np.array_equal(alone.model_points, again.model_points) and np.array_equal(alone.scene_points, again.scene_points)
+
+
 def test_icp_refinement_brings_a_nearby_pose_onto_the_truth(stacked):
     """ransac.icp_refined: the true pose of each object at least half visible, moved by 1.5 cm and
     8 degrees, comes back nearer the truth on average (ADD-S against the generator's pose), at
