@@ -265,7 +265,7 @@ def test_the_turn_goes_to_the_least_explained_object(stacked):
     from perch_jax.estimation.geometric_source import GeometricMatches
 
     ds, gts, models = stacked
-    objs = [models[g.obj_id] for g in gts]
+    objs = [models[g.obj_id] for g in gts][::-1]  # so that the object of the turn is not the first of the round robin
     names = list(dict.fromkeys(m.name for m in objs))
     cfg = EstimatorConfig(method="ransac-tree", time_limit=None, ransac_episodes=2)
     seen = []
@@ -278,6 +278,7 @@ def test_the_turn_goes_to_the_least_explained_object(stacked):
         return max(got + [cfg.null_cost] * (n_of[n] - len(got)))
 
     want = max(names, key=need)
+    assert want != names[0]  # plain round robin would give names[0] the turn
     assert res.stats["trials"] == {n: cfg.ransac_trials * (2 if n == want else 1) for n in names}
 
     fr = problem.prepare(ds.observation(1, 0), objs, cfg, camera_from_table=ds.table(1, 0))
