@@ -228,15 +228,6 @@ def objects_of(tree: RansacTree, frame: Frame, gids) -> list[ObjectEstimate]:
     return out
 
 
-def _incumbent(tree: RansacTree, frame: Frame, best: dict, w, seconds: float) -> dict:
-    """What ``on_incumbent`` is given for the answer ``best``, found at ``w``."""
-    return {
-        "cost": float(best["cost"]), "source": best["source"], "w": w, "episode": best["episode"], "seconds": seconds,
-        "pac": best["pac"], "candidates": {m: tree.n_candidates(m) for m in tree.counts},
-        "objects": [o.to_dict() for o in objects_of(tree, frame, best["gids"])],
-    }  # fmt: skip
-
-
 def frame_tree(frame: Frame, cfg: EstimatorConfig) -> tuple[RansacTree, str]:
     """The set-up RANSAC-Tree runs on a prepared frame: (an empty tree, its scene handle), the
     frame scored at the search's width as the grid methods' search is (``search_width``, "auto"
@@ -279,15 +270,12 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
 
         for model, P in grid_candidates(frame, cfg, n_grid).items():
             tree.add(model, P, "grid")
-    if updates.geo is None and not sources and not candidates and not any(tree.sets.values()):
-        raise InputError("correspondences", "give correspondences or candidate poses for at least one model")
-
     for model in counts:  # the set-up's batches (the geometric matches computed)
         updates.turn(model)
     if cfg.geometric_poses:
         updates.pending.update(updates.voted)
     if not sources and not any(tree.sets.values()):
-        raise InputError("correspondences", "the geometric source matched no model and there are no other candidates")
+        raise InputError("correspondences", "give correspondences or candidate poses for at least one model")
     setup_seconds = time.perf_counter() - t0
     say(f"RANSAC-Tree: {sum(tree.n_candidates(m) for m in counts)} candidates of {len(counts)} models [{setup_seconds:.1f} s]")
 
@@ -324,9 +312,13 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
         if left is not None:
             left -= expanded
         if gids is not None and (best is None or res.cost < best["cost"]):
-            best = {"gids": gids, "cost": res.cost, "pac": pac, "episode": ep["episode"], "source": "search"}
+            best = {"gids": gids, "cost": res.cost, "pac": pac, "episode": ep["episode"]}
             if on_incumbent is not None:
-                on_incumbent(_incumbent(tree, frame, best, w, ep["seconds"]))
+                on_incumbent(
+                    {"cost": float(res.cost), "source": "search", "w": w, "episode": ep["episode"], "seconds": ep["seconds"],
+                     "pac": pac, "candidates": ep["candidates"],
+                     "objects": [o.to_dict() for o in objects_of(tree, frame, gids)]}
+                )  # fmt: skip
         if best is not None and cfg.edge_search != "mha":  # exact on the lazy costs; nothing proven over the tree
             best.update(status=res.status, bound=math.inf, lower_bound=0.0)
         elif best is not None:
