@@ -2,8 +2,8 @@
 
 :class:`CandidateUpdates` holds what a turn draws on: each model's
 :class:`~perch_jax.estimation.ransac.CandidateSource` (its matches, given or the geometric
-source's, :mod:`~perch_jax.estimation.geometric_source`, computed at the model's first turn,
-at set-up) and PPF's voted poses waiting for their turn (``cfg.geometric_poses``).
+source's, :mod:`~perch_jax.estimation.geometric_source`, computed at set-up) and PPF's voted
+poses waiting for their turn (``cfg.geometric_poses``).
 """
 
 from __future__ import annotations
@@ -21,42 +21,45 @@ __all__ = ["CandidateUpdates"]
 class CandidateUpdates:
     """The turns of new candidates of ``tree`` (a RansacTree on ``frame``'s ``scene``).
 
-    ``sources``: {model: CandidateSource} as they stand; ``unmatched``: the models whose
-    geometric matches are not computed yet (none with given ``correspondences``)."""
+    ``sources``: {model: CandidateSource}, every model's matches (the client's, or the geometric
+    source's, computed here: a model the source cannot match has none, and only its other
+    candidates); ``voted``: {model: (R, 4, 4) its PPF voted poses}; ``pending``: the models
+    whose PPF poses wait for their turn (``cfg.geometric_poses``, after :meth:`setup`)."""
 
     def __init__(self, tree, frame, scene: str, cfg, rng, correspondences=None):
-        self.tree, self.frame, self.scene, self.cfg, self.rng = tree, frame, scene, cfg, rng
-        self.geo = GeometricMatches(frame, cfg) if correspondences is None else None
-        corr = {} if self.geo is not None else given_correspondences(frame, correspondences)
+        self.tree, self.frame, self.scene, self.cfg = tree, frame, scene, cfg
+        self.voted: dict = {}
+        if correspondences is None:
+            geo, corr = GeometricMatches(frame, cfg), {}
+            for m in frame.unique:
+                try:
+                    corr[m], self.voted[m] = geo.matches(m)
+                except InputError as e:  # too few scene points for the source: the model's other candidates only
+                    if e.field != "scene_points":
+                        raise
+                    frame.say(f"{m}: no geometric matches: {e.message}")
+        else:
+            corr = given_correspondences(frame, correspondences)
         self.sources = {m: CandidateSource(c, cfg, rng, frame.unique[m].diameter) for m, c in corr.items()}
-        self.unmatched = set(frame.unique) if self.geo is not None else set()
-        self.voted: dict = {}  # model -> its PPF voted poses (R, 4, 4)
-        self.pending: set = set()  # models whose PPF poses wait for their turn (after the first batches)
+        self.pending: set = set()
         self.edge_supported = admit_by_support(frame.scorer, scene, cfg.geometric_edge_support)  # PPF poses the scene ends around
 
-    def has_turns(self, model: str) -> bool:
-        return model in self.sources or model in self.unmatched
+    def setup(self) -> None:
+        """The set-up's batches: a first turn of every model; then PPF's voted poses wait for
+        each model's next turn (``cfg.geometric_poses``)."""
+        for model in self.tree.counts:
+            self.turn(model)
+        if self.cfg.geometric_poses:
+            self.pending.update(self.voted)
 
-    def source_of(self, model: str) -> CandidateSource | None:
-        """The model's CandidateSource, its geometric matches computed on the first ask (the
-        model's first turn, at set-up); None when it has no matches."""
-        if model in self.unmatched:
-            self.unmatched.discard(model)
-            try:
-                c, self.voted[model] = self.geo.matches(model)
-            except InputError as e:  # too few scene points for the source: the model's other candidates only
-                if e.field != "scene_points":
-                    raise
-                self.frame.say(f"{model}: no geometric matches: {e.message}")
-                return None
-            self.sources[model] = CandidateSource(c, self.cfg, self.rng, self.frame.unique[model].diameter)
-        return self.sources.get(model)
+    def has_turns(self, model: str) -> bool:
+        return model in self.sources
 
     def turn(self, model: str) -> int:
         """A turn of ``model``: its next batches of PPF and RANSAC candidates; returns how many
         candidates it added."""
         tree, cfg, frame = self.tree, self.cfg, self.frame
-        src = self.source_of(model)
+        src = self.sources.get(model)
         if src is None:
             return 0
         batches = []

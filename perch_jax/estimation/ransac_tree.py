@@ -270,10 +270,7 @@ def estimate_ransac_tree(frame: Frame, config: EstimatorConfig, *, correspondenc
 
         for model, P in grid_candidates(frame, cfg, n_grid).items():
             tree.add(model, P, "grid")
-    for model in counts:  # the set-up's batches (the geometric matches computed)
-        updates.turn(model)
-    if cfg.geometric_poses:
-        updates.pending.update(updates.voted)
+    updates.setup()  # the set-up's batches
     if not sources and not any(tree.sets.values()):
         raise InputError("correspondences", "give correspondences or candidate poses for at least one model")
     setup_seconds = time.perf_counter() - t0
