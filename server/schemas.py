@@ -172,6 +172,7 @@ class EstimatorOptions(BaseModel):
     search_variant: Literal["focal", "plus", "unconstrained"] | None = None
     existence_slack: float | None = None
     ransac_collisions: bool | None = None
+    keep_planar: bool | None = None
 
 
 class CorrespondencesIn(BaseModel):

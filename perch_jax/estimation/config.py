@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import numpy as np
 
@@ -14,6 +15,32 @@ METHODS = ("perch", "cperch", "d2p", "greedy", "bficp", "ransac-tree", "ransac-g
 EDGE_SEARCHES = ("mha", "aee", "lazy-wa")  # ransac-tree's episode searches (edge_search)
 SEARCH_VARIANTS = ("focal", "plus", "unconstrained")  # the tree searches' Improved MHA* variant (search_variant)
 RANSAC_METHODS = ("ransac-tree", "ransac-greedy")
+
+
+# the whole-number fields: (field, lowest, highest or None, what None means or None when not allowed)
+WHOLE_NUMBERS = (
+    ("seed", 0, None, None),
+    ("max_expansions", 1, None, ""),
+    ("root_keep", 1, None, ""),
+    ("grid_candidates", 0, None, " (auto)"),
+    ("ransac_batch", 1, 100_000, None),
+    ("ransac_trials", 1, 100_000, None),
+    ("ransac_episodes", 1, None, ""),
+    ("geometric_matches", 3, 10_000, ""),
+)
+
+
+def _check_whole_numbers(cfg) -> None:
+    """InputError naming the first of WHOLE_NUMBERS that is not a whole number (an int or a numpy
+    integer, not a bool) in its range."""
+    for f, lo, hi, none in WHOLE_NUMBERS:
+        v = getattr(cfg, f)
+        if v is None and none is not None:
+            continue
+        if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= lo and (hi is None or v <= hi)):
+            span = f">= {lo}" if hi is None else f"between {lo} and {hi}"
+            off = " (0: off)" if f == "grid_candidates" else ""
+            raise InputError(f, f"must be a whole number {span}{off}{'' if none is None else ' or None' + none}, got {v!r}")
 
 
 @dataclasses.dataclass
@@ -77,7 +104,10 @@ class EstimatorConfig:
     min_support: a hypothesis is kept when at least this fraction of its camera-facing surface
     samples found an observed surface point within half a grid step after refinement;
     max_lift, max_tilt_deg: how far set-up ICP may move a hypothesis off the plane (m) and tilt it
-    (degrees); both 0: planar ICP (x, y, yaw) only. Defaults chosen on the real frames, where
+    (degrees); both 0: planar ICP (x, y, yaw) only. keep_planar (off): a survivor of the root cull
+    the 6-DoF ICP moved keeps its planar pose beside it (4 synthetic side views: 11 of 16 objects
+    against 9; real frames 11 of 14 against 12 the same hour, LM-O's set-up 32.5 s against 26.6:
+    BENCHMARKS.md "The side-view bar: what 6fa5a52 changed"). Defaults chosen on the real frames, where
     objects sit up to 17 mm and ~10 degrees off the fitted plane (BENCHMARKS.md, real frames).
     root_keep: per model, how many hypotheses survive the root score (hypotheses.best_at_root:
     the cheapest alone, and as many best-fitting on their unhidden part); None keeps all.
@@ -211,12 +241,14 @@ class EstimatorConfig:
     edge_search: str = "mha"
     existence_slack: float = 0.05
     ransac_collisions: bool = False
+    keep_planar: bool = False
 
     def __post_init__(self) -> None:
         if self.w is None:
             self.w = 10.0
 
     def validate(self) -> None:
+        _check_whole_numbers(self)
         if self.method not in METHODS:
             raise InputError("method", f"must be one of {METHODS}, got {self.method!r}")
         if not self.w >= 1:
@@ -229,10 +261,6 @@ class EstimatorConfig:
             raise InputError("alpha", "must be >= 0")
         if self.time_limit is not None and self.time_limit <= 0:
             raise InputError("time_limit", "must be positive")
-        if self.max_expansions is not None and not (isinstance(self.max_expansions, int) and self.max_expansions >= 1):
-            raise InputError("max_expansions", f"must be a whole number >= 1, got {self.max_expansions!r}")
-        if self.root_keep is not None and not (isinstance(self.root_keep, int) and self.root_keep >= 1):
-            raise InputError("root_keep", f"must be a whole number >= 1 or None, got {self.root_keep!r}")
         p = self.pre_render_keep
         if not (p is None or p == "auto" or (isinstance(p, int) and not isinstance(p, bool) and p >= 1)):
             raise InputError("pre_render_keep", f"must be a whole number >= 1, 'auto' or None, got {p!r}")
@@ -243,27 +271,16 @@ class EstimatorConfig:
             if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):
                 also = ' or "auto"' if f != "scoring_width" else ""
                 raise InputError(f, f"must be a whole number of pixels between 16 and 4096{also}, got {v!r}")
-        if not isinstance(self.ransac_collisions, bool):
-            raise InputError("ransac_collisions", f"must be true or false, got {self.ransac_collisions!r}")
-        g = self.grid_candidates
-        if g is not None and (isinstance(g, bool) or not (isinstance(g, int) and g >= 0)):
-            raise InputError("grid_candidates", f"must be a whole number >= 0 (0: off) or None (auto), got {g!r}")
-        for f in ("ransac_batch", "ransac_trials"):
-            v = getattr(self, f)
-            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 100_000):
-                raise InputError(f, f"must be a whole number between 1 and 100000, got {v!r}")
+        for f in ("ransac_collisions", "keep_planar"):
+            if not isinstance(getattr(self, f), bool):
+                raise InputError(f, f"must be true or false, got {getattr(self, f)!r}")
         if not 0.0005 <= self.ransac_inlier_distance <= 0.2:
             raise InputError("ransac_inlier_distance", f"must be between 0.5 mm and 20 cm (in metres), got {self.ransac_inlier_distance}")
-        if self.ransac_episodes is not None and not (isinstance(self.ransac_episodes, int) and self.ransac_episodes >= 1):
-            raise InputError("ransac_episodes", f"must be a whole number >= 1 or None, got {self.ransac_episodes!r}")
         if self.geometric not in ("ppf", "fpfh"):
             raise InputError("geometric", f"must be 'ppf' or 'fpfh', got {self.geometric!r}")
         ges = self.geometric_edge_support
         if not (isinstance(ges, (int, float)) and not isinstance(ges, bool) and 0 <= ges <= 1):
             raise InputError("geometric_edge_support", f"must be between 0 and 1, got {ges!r}")
-        gm = self.geometric_matches
-        if gm is not None and not (isinstance(gm, int) and not isinstance(gm, bool) and 3 <= gm <= 10_000):
-            raise InputError("geometric_matches", f"must be a whole number between 3 and 10000 or None, got {gm!r}")
         if self.search_variant not in SEARCH_VARIANTS:
             raise InputError("search_variant", f"must be one of {SEARCH_VARIANTS}, got {self.search_variant!r}")
         if self.edge_search not in EDGE_SEARCHES:

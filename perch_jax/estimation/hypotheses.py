@@ -1,18 +1,19 @@
 """Hypothesis generation (thesis Sec. 3.6.2): every model's grid poses, refined by ICP and rendered once.
 
-For every model, every resting pose x a grid of (x, y) cells near the observed points x yaws
-(fewer for symmetric objects). With ``icp`` every grid hypothesis is refined against the
-observation in one batch (the scorer's planar ICP), those that found no observed surface to lock
-onto are dropped, and of each group that converged to the same place the best-supported one is
-kept. The survivors are rendered once, as a scorer candidate set per model, and scored alone
-against the frame (the root's successors): per model the ``root_keep`` cheapest and the
-``root_keep`` best-fitting on their unhidden part stay (:func:`best_at_root`). With a
-``cull_width`` coarser than the scoring width that rendering and scoring happen on a coarser
-image, and only the survivors are rendered at the search's. The scene tree then composes those
-memoised renders with each parent's depth.
-
-Every hypothesis has a global id (gid); each model also gets one "not found" placement, so the
-search can always complete a scene.
+For every model, every resting pose x a grid of (x, y) cells near the observed points x yaws (fewer
+for symmetric objects). With ``icp`` every grid hypothesis is refined against the observation in
+one batch (the scorer's planar ICP), those that found no observed surface to lock onto are dropped,
+and of each group that converged to the same place the best-supported one is kept. The survivors
+are rendered once, as a scorer candidate set per model, and scored alone against the frame (the
+root's successors): per model the ``root_keep`` cheapest and the ``root_keep`` best-fitting on
+their unhidden part stay (:func:`best_at_root`), then the polish (:func:`_polish`). The local 6-DoF
+ICP before the cull (``max_lift``, ``max_tilt_deg``) moves hypotheses a little off the plane; with
+``keep_planar`` a survivor it moved keeps its planar pose beside it (on synthetic side views, where
+objects rest exactly on the plane, the move alone took partly hidden objects off their right pose:
+BENCHMARKS.md, "The side-view bar: what 6fa5a52 changed"). With a coarser ``cull_width`` the cull
+renders and scores on a coarser image, the survivors again at the search's. The scene tree composes
+those memoised renders with each parent's depth. Each hypothesis has a global id (gid); each model
+also gets one "not found" placement, so the search can always complete a scene.
 """
 
 from __future__ import annotations
@@ -403,7 +404,9 @@ def build_hypotheses(
         if len(X) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
         Tt = _poses(m, rests, X, Y, A, Z)
+        planar = None
         if cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
+            planar = (Tt, X, Y, A) if cfg.keep_planar else None
             Tt, X, Y, A = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A)
         Tc = T_ct @ Tt
         cid = scorer.add_candidates(cull_scene or scene, name, Tc)
@@ -412,6 +415,9 @@ def build_hypotheses(
             cid_all, cid = cid, scorer.subset_candidates(cid, kept)
             scorer.drop_candidates(cid_all)
             rests, X, Y, A, Tt, Tc, Z = (v[kept] for v in (rests, X, Y, A, Tt, Tc, Z))
+            planar = None if planar is None else tuple(v[kept] for v in planar)
+        moved = None if planar is None else np.abs(planar[0] - Tt).reshape(len(Tt), -1).max(1) > 1e-9
+        extra = None if planar is None else (rests[moved], Z[moved], *(v[moved] for v in planar))
         if cfg.icp and cfg.polish and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
             scorer.drop_candidates(cid)
             cid, rests, X, Y, A, Tt, Z = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, Tt, Z)
@@ -419,6 +425,11 @@ def build_hypotheses(
         elif search_scene is not None:  # the survivors, rendered again at the search's resolution
             cid_coarse, cid = cid, scorer.add_candidates(search_scene, name, Tc)
             scorer.drop_candidates(cid_coarse)
+        if extra is not None and len(extra[0]):  # the moved survivors' planar poses beside their (polished) moves
+            rests, Z, Tt, X, Y, A = (np.concatenate([a, b]) for a, b in zip((rests, Z, Tt, X, Y, A), extra))
+            Tc = T_ct @ Tt
+            scorer.drop_candidates(cid)
+            cid = scorer.add_candidates(search_scene or scene, name, Tc)
         base = len(gid_of)
         gid_of += [(name, i) for i in range(len(X))]
         cand[name] = {

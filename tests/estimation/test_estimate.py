@@ -592,6 +592,9 @@ def test_estimate_rejects_bad_input(scene):
         ("grid_step", {"grid_step": 5.0}),
         ("time_limit", {"time_limit": -1}),
         ("search_variant", {"search_variant": "greedy"}),
+        ("seed", {"seed": -1}),  # numpy's own ValueError before the whole-number checks
+        ("max_expansions", {"max_expansions": True}),
+        ("geometric_matches", {"geometric_matches": 2}),
     ]:
         with pytest.raises(InputError, match=field):
             estimate(obs, [models[gts[0].obj_id]], EstimatorConfig(**kw))
@@ -771,3 +774,30 @@ def test_polish_never_raises_a_survivors_cost_and_reaches_what_the_set_up_icp_ca
     far, *_ = H._lift(on.scorer, on.scene, name, cfg, on.T_ct, Tw[None], X, Y, A, reach=H.POLISH_REACH,
                       tilt_reach=H.POLISH_TILT, iterations=H.POLISH_ITERATIONS, samples=H.POLISH_SAMPLES)  # fmt: skip
     assert err(Tw) > 0.09 and err(near[0]) > 0.1 and err(far[0]) < 0.05, (err(Tw), err(near[0]), err(far[0]))
+
+
+def test_the_set_up_6dof_icp_adds_its_moves_beside_the_planar_poses(scene):
+    """With ``keep_planar`` the set-up's local 6-DoF ICP (``max_lift``, ``max_tilt_deg``) replaces
+    no hypothesis: with no root cull and no polish, every hypothesis of the planar-only set-up
+    (both 0) is one of the keep_planar set-up's (its table pose within 1e-9), and its others are
+    the moves, one per moved hypothesis at most (some there are). Without it the moves replace."""
+    from scipy.spatial import cKDTree
+
+    from perch_jax.estimation.config import EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    kw = dict(root_keep=None, polish=False, stack_on_tops=False)
+    planar = set_up(ds.observation(1, 0), objs, EstimatorConfig(max_lift=0.0, max_tilt_deg=0.0, **kw))
+    both = set_up(ds.observation(1, 0), objs, EstimatorConfig(keep_planar=True, **kw))
+    moves = set_up(ds.observation(1, 0), objs, EstimatorConfig(**kw))
+    added = 0
+    for name, c in planar.hyp.cand.items():
+        P, B = c["table"].reshape(-1, 16), both.hyp.cand[name]["table"].reshape(-1, 16)
+        assert cKDTree(B).query(P)[0].max() < 1e-9, name
+        n_extra = int((cKDTree(P).query(B)[0] > 1e-9).sum())
+        assert len(B) == len(P) + n_extra and n_extra <= len(P), name
+        assert len(moves.hyp.cand[name]["table"]) == len(P), name
+        added += n_extra
+    assert added > 0
