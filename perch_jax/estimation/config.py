@@ -104,11 +104,12 @@ class EstimatorConfig:
     min_support: a hypothesis is kept when at least this fraction of its camera-facing surface
     samples found an observed surface point within half a grid step after refinement;
     max_lift, max_tilt_deg: how far set-up ICP may move a hypothesis off the plane (m) and tilt it
-    (degrees); both 0: planar ICP (x, y, yaw) only. keep_planar (off): a survivor of the root cull
-    the 6-DoF ICP moved keeps its planar pose beside it (4 synthetic side views: 11 of 16 objects
-    against 9; real frames 11 of 14 against 12 the same hour, LM-O's set-up 32.5 s against 26.6:
-    BENCHMARKS.md "The side-view bar: what 6fa5a52 changed"). Defaults chosen on the real frames, where
+    (degrees); both 0: planar ICP (x, y, yaw) only. Defaults chosen on the real frames, where
     objects sit up to 17 mm and ~10 degrees off the fitted plane (BENCHMARKS.md, real frames).
+    keep_planar (off): a survivor of the root cull the 6-DoF ICP moved keeps its planar pose
+    beside it (4 synthetic side views: 11 of 16 objects against 9; real frames 11 of 14 against
+    12 the same hour, LM-O's set-up 32.5 s against 26.6: BENCHMARKS.md "The side-view bar: what
+    6fa5a52 changed").
     root_keep: per model, how many hypotheses survive the root score (hypotheses.best_at_root:
     the cheapest alone, and as many best-fitting on their unhidden part); None keeps all.
     pre_render_keep: per model, how many planar-refined hypotheses go on to the 6-DoF ICP and

@@ -592,7 +592,7 @@ def test_estimate_rejects_bad_input(scene):
         ("grid_step", {"grid_step": 5.0}),
         ("time_limit", {"time_limit": -1}),
         ("search_variant", {"search_variant": "greedy"}),
-        ("seed", {"seed": -1}),  # numpy's own ValueError before the whole-number checks
+        ("seed", {"seed": -1}),  # was numpy's own ValueError
         ("max_expansions", {"max_expansions": True}),
         ("geometric_matches", {"geometric_matches": 2}),
     ]:
