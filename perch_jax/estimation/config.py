@@ -17,30 +17,30 @@ SEARCH_VARIANTS = ("focal", "plus", "unconstrained")  # the tree searches' Impro
 RANSAC_METHODS = ("ransac-tree", "ransac-greedy")
 
 
-# the whole-number fields: (field, lowest, highest or None, what None means or None when not allowed)
+# the whole-number fields: (field, lowest, highest or None, what the error adds where None is
+# allowed, or None where it is not)
 WHOLE_NUMBERS = (
     ("seed", 0, None, None),
-    ("max_expansions", 1, None, ""),
-    ("root_keep", 1, None, ""),
-    ("grid_candidates", 0, None, " (auto)"),
+    ("max_expansions", 1, None, " or None"),
+    ("root_keep", 1, None, " or None"),
+    ("grid_candidates", 0, None, " (0: off) or None (auto)"),
     ("ransac_batch", 1, 100_000, None),
     ("ransac_trials", 1, 100_000, None),
-    ("ransac_episodes", 1, None, ""),
-    ("geometric_matches", 3, 10_000, ""),
+    ("ransac_episodes", 1, None, " or None"),
+    ("geometric_matches", 3, 10_000, " or None"),
 )
 
 
 def _check_whole_numbers(cfg) -> None:
     """InputError naming the first of WHOLE_NUMBERS that is not a whole number (an int or a numpy
     integer, not a bool) in its range."""
-    for f, lo, hi, none in WHOLE_NUMBERS:
+    for f, lo, hi, or_none in WHOLE_NUMBERS:
         v = getattr(cfg, f)
-        if v is None and none is not None:
+        if v is None and or_none is not None:
             continue
         if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and v >= lo and (hi is None or v <= hi)):
             span = f">= {lo}" if hi is None else f"between {lo} and {hi}"
-            off = " (0: off)" if f == "grid_candidates" else ""
-            raise InputError(f, f"must be a whole number {span}{off}{'' if none is None else ' or None' + none}, got {v!r}")
+            raise InputError(f, f"must be a whole number {span}{or_none or ''}, got {v!r}")
 
 
 @dataclasses.dataclass
@@ -107,8 +107,8 @@ class EstimatorConfig:
     (degrees); both 0: planar ICP (x, y, yaw) only. Defaults chosen on the real frames, where
     objects sit up to 17 mm and ~10 degrees off the fitted plane (BENCHMARKS.md, real frames).
     keep_planar (off): a survivor of the root cull the 6-DoF ICP moved keeps its planar pose
-    beside it (4 synthetic side views: 11 of 16 objects against 9; real frames 11 of 14 against
-    12 the same hour, LM-O's set-up 32.5 s against 26.6: BENCHMARKS.md "The side-view bar: what
+    beside it (30 synthetic side views: 0.870 against 0.852; real frames 11 of 14 with and without
+    it in adjacent runs; the top-down views not run: BENCHMARKS.md "The side-view bar: what
     6fa5a52 changed").
     root_keep: per model, how many hypotheses survive the root score (hypotheses.best_at_root:
     the cheapest alone, and as many best-fitting on their unhidden part); None keeps all.

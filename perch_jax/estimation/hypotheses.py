@@ -270,7 +270,7 @@ def _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, *, reach=1.0, tilt_reach=
     return out, X + dx, Y + dy, A + dth
 
 
-def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, Tt, Z):
+def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, Tt, Z, fixed=0):
     """The root cull's survivors refined again by a wider, longer 6-DoF ICP at the search's
     resolution; per survivor the cheaper of its two poses (C-PERCH cost alone against the frame,
     the root's successor cost) is kept, so no survivor costs more than before. A polished pose
@@ -282,24 +282,29 @@ def _polish(scorer, scene, name, model, cfg, T_ct, rests, X, Y, A, Tt, Z):
     them behind placements on the clutter. Refined by this ICP, the best right survivor of the
     can, cat, driller and duck ranked first of its model by that cost (the holepuncher's fell
     from 20th to 51st: hence the per-survivor choice).
-    Returns (candidate set id at ``scene``, rests, X, Y, A, Tt, Z) of the chosen poses.
+    Returns (candidate set id at ``scene``, rests, X, Y, A, Tt, Z) of the chosen poses, then of
+    the last ``fixed`` hypotheses (``keep_planar``'s planar poses) as they were, not polished.
     """
     wide = dict(reach=POLISH_REACH, tilt_reach=POLISH_TILT, iterations=POLISH_ITERATIONS, samples=POLISH_SAMPLES)
-    Tp, Xp, Yp, Ap = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A, **wide)
-    n = len(X)
-    cid2 = scorer.add_candidates(scene, name, T_ct @ np.concatenate([Tt, Tp]))
+    n = len(X) - fixed
+    Tp, Xp, Yp, Ap = _lift(scorer, scene, name, cfg, T_ct, Tt[:n], X[:n], Y[:n], A[:n], **wide)
+    cid2 = scorer.add_candidates(scene, name, T_ct @ np.concatenate([Tt[:n], Tp, Tt[n:]]))
     cost, fit = root_costs(scorer, cid2, cfg)
     # the polished pose where it is cheaper, and fits its unhidden part no worse (the root cull's
     # two rankings): a hidden object's right pose pays the clutter term here, before its
     # occluder is placed, and must not give way to a pose that only hides less
-    take = (cost[n:] < cost[:n]) & (fit[n:] <= fit[:n])
-    take &= np.abs(z_ranges(model, Tp)[:, 0] - Z) <= cfg.max_lift + 1e-9
+    take = (cost[n : 2 * n] < cost[:n]) & (fit[n : 2 * n] <= fit[:n])
+    take &= np.abs(z_ranges(model, Tp)[:, 0] - Z[:n]) <= cfg.max_lift + 1e-9
     rows = np.where(take, np.arange(n, 2 * n), np.arange(n))
     order = np.argsort(rows)  # subset_candidates wants increasing rows: the unpolished first, every array in that order
-    cid = scorer.subset_candidates(cid2, rows[order])
+    cid = scorer.subset_candidates(cid2, np.concatenate([rows[order], np.arange(2 * n, 2 * n + fixed)]))
     scorer.drop_candidates(cid2)
-    pick = lambda a, b: np.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b, a)[order]  # noqa: E731
-    return cid, rests[order], pick(X, Xp), pick(Y, Yp), pick(A, Ap), pick(Tt, Tp), Z[order]
+
+    def pick(a, b=None):
+        head = a[:n] if b is None else np.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), b, a[:n])
+        return np.concatenate([head[order], a[n:]])
+
+    return cid, pick(rests), pick(X, Xp), pick(Y, Yp), pick(A, Ap), pick(Tt, Tp), pick(Z)
 
 
 def root_costs(scorer, cid: str, cfg) -> tuple[np.ndarray, np.ndarray]:
@@ -404,32 +409,28 @@ def build_hypotheses(
         if len(X) == 0:
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
         Tt = _poses(m, rests, X, Y, A, Z)
-        planar = None
-        if cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
-            planar = (Tt, X, Y, A) if cfg.keep_planar else None
+        lifts = cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0)
+        planar = (Tt, X, Y, A) if lifts and cfg.keep_planar else None
+        if lifts:
             Tt, X, Y, A = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A)
-        Tc = T_ct @ Tt
-        cid = scorer.add_candidates(cull_scene or scene, name, Tc)
+        cid = scorer.add_candidates(cull_scene or scene, name, T_ct @ Tt)
         if cfg.root_keep is not None and len(X) > cfg.root_keep:
             kept = best_at_root(scorer, cid, cfg, Z > 0 if cfg.stack_on_tops else None)
             cid_all, cid = cid, scorer.subset_candidates(cid, kept)
             scorer.drop_candidates(cid_all)
-            rests, X, Y, A, Tt, Tc, Z = (v[kept] for v in (rests, X, Y, A, Tt, Tc, Z))
+            rests, X, Y, A, Tt, Z = (v[kept] for v in (rests, X, Y, A, Tt, Z))
             planar = None if planar is None else tuple(v[kept] for v in planar)
         moved = None if planar is None else np.abs(planar[0] - Tt).reshape(len(Tt), -1).max(1) > 1e-9
-        extra = None if planar is None else (rests[moved], Z[moved], *(v[moved] for v in planar))
-        if cfg.icp and cfg.polish and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0):
+        n_planar = 0 if moved is None else int(moved.sum())
+        if n_planar:  # the moved survivors' planar poses, after them, beside their (polished) moves
+            rests, Z, Tt, X, Y, A = (np.concatenate([a, b[moved]]) for a, b in zip((rests, Z, Tt, X, Y, A), (rests, Z, *planar)))
+        if lifts and cfg.polish:
             scorer.drop_candidates(cid)
-            cid, rests, X, Y, A, Tt, Z = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, Tt, Z)
-            Tc = T_ct @ Tt
-        elif search_scene is not None:  # the survivors, rendered again at the search's resolution
-            cid_coarse, cid = cid, scorer.add_candidates(search_scene, name, Tc)
+            cid, rests, X, Y, A, Tt, Z = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, Tt, Z, n_planar)
+        elif search_scene is not None or n_planar:  # rendered again at the search's resolution (with the planar poses)
+            cid_coarse, cid = cid, scorer.add_candidates(search_scene or scene, name, T_ct @ Tt)
             scorer.drop_candidates(cid_coarse)
-        if extra is not None and len(extra[0]):  # the moved survivors' planar poses beside their (polished) moves
-            rests, Z, Tt, X, Y, A = (np.concatenate([a, b]) for a, b in zip((rests, Z, Tt, X, Y, A), extra))
-            Tc = T_ct @ Tt
-            scorer.drop_candidates(cid)
-            cid = scorer.add_candidates(search_scene or scene, name, Tc)
+        Tc = T_ct @ Tt
         base = len(gid_of)
         gid_of += [(name, i) for i in range(len(X))]
         cand[name] = {
