@@ -106,10 +106,11 @@ class EstimatorConfig:
     max_lift, max_tilt_deg: how far set-up ICP may move a hypothesis off the plane (m) and tilt it
     (degrees); both 0: planar ICP (x, y, yaw) only. Defaults chosen on the real frames, where
     objects sit up to 17 mm and ~10 degrees off the fitted plane (BENCHMARKS.md, real frames).
-    keep_planar (off): a survivor of the root cull the 6-DoF ICP moved keeps its planar pose
-    beside it (30 synthetic side views: 0.870 against 0.852; real frames 11 of 14 with and without
-    it in adjacent runs; the top-down views not run: BENCHMARKS.md "The side-view bar: what
-    6fa5a52 changed").
+    keep_planar (on): a survivor of the root cull the 6-DoF ICP moved keeps its planar pose
+    beside it (C-PERCH, 30 s, one run each: 30 synthetic side views 0.870 against 0.852 without,
+    30 top-down RealSense views 0.923 against 0.906; real frames 11 of 14 with and without it in
+    two adjacent pairs of runs: BENCHMARKS.md "The side-view bar: what 6fa5a52 changed" and
+    "keep_planar on by default").
     root_keep: per model, how many hypotheses survive the root score (hypotheses.best_at_root:
     the cheapest alone, and as many best-fitting on their unhidden part); None keeps all.
     pre_render_keep: per model, how many planar-refined hypotheses go on to the 6-DoF ICP and
@@ -242,7 +243,7 @@ class EstimatorConfig:
     edge_search: str = "mha"
     existence_slack: float = 0.05
     ransac_collisions: bool = False
-    keep_planar: bool = False
+    keep_planar: bool = True
 
     def __post_init__(self) -> None:
         if self.w is None:

@@ -8,9 +8,9 @@ are rendered once, as a scorer candidate set per model, and scored alone against
 root's successors): per model the ``root_keep`` cheapest and the ``root_keep`` best-fitting on
 their unhidden part stay (:func:`best_at_root`), then the polish (:func:`_polish`). The local 6-DoF
 ICP before the cull (``max_lift``, ``max_tilt_deg``) moves hypotheses a little off the plane; with
-``keep_planar`` a survivor it moved keeps its planar pose beside it (on synthetic side views, where
-objects rest exactly on the plane, the move alone took partly hidden objects off their right pose:
-BENCHMARKS.md, "The side-view bar: what 6fa5a52 changed"). With a coarser ``cull_width`` the cull
+``keep_planar`` (default) a survivor it moved keeps its planar pose beside it (on synthetic views,
+where objects rest exactly on the plane, the move alone took partly hidden objects off their right
+pose: BENCHMARKS.md, "The side-view bar: what 6fa5a52 changed"). With a coarser ``cull_width`` the cull
 renders and scores on a coarser image, the survivors again at the search's. The scene tree composes
 those memoised renders with each parent's depth. Each hypothesis has a global id (gid); each model
 also gets one "not found" placement, so the search can always complete a scene.

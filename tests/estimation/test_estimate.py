@@ -790,8 +790,8 @@ def test_the_set_up_6dof_icp_adds_its_moves_beside_the_planar_poses(scene):
     objs = [models[g.obj_id] for g in gts]
     kw = dict(root_keep=None, polish=False, stack_on_tops=False)
     planar = set_up(ds.observation(1, 0), objs, EstimatorConfig(max_lift=0.0, max_tilt_deg=0.0, **kw))
-    both = set_up(ds.observation(1, 0), objs, EstimatorConfig(keep_planar=True, **kw))
-    moves = set_up(ds.observation(1, 0), objs, EstimatorConfig(**kw))
+    both = set_up(ds.observation(1, 0), objs, EstimatorConfig(**kw))  # keep_planar: on by default
+    moves = set_up(ds.observation(1, 0), objs, EstimatorConfig(keep_planar=False, **kw))
     added = 0
     for name, c in planar.hyp.cand.items():
         P, B = c["table"].reshape(-1, 16), both.hyp.cand[name]["table"].reshape(-1, 16)
