@@ -357,6 +357,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # -- jobs ------------------------------------------------------------------------------
 
     def _bop_root(rel: str) -> pathlib.Path:
+        if "\x00" in rel:  # the OS takes no NUL in a path (resolve() would raise ValueError)
+            raise InputError("bop", "must be a folder name with no NUL character")
         base = pathlib.Path(settings.data_dir).resolve()
         root = (base / rel).resolve()
         if base not in root.parents and root != base:

@@ -31,6 +31,15 @@ WHOLE_NUMBERS = (
 )
 
 
+def keeps_planar(cfg) -> bool:
+    """``cfg.keep_planar`` resolved: None (auto) is on for the grid methods and off for
+    RANSAC-Tree's grid candidates. On a stacked 6-DoF scene (where most survivors move, and the
+    planar poses are off every leaning object) they took the set-up from 1,708 hypotheses to
+    2,889 and from 12.5 to 17.4 s warm, and in a cold process past a 30-s limit (BENCHMARKS.md
+    "keep_planar on by default")."""
+    return cfg.keep_planar if cfg.keep_planar is not None else cfg.method not in RANSAC_METHODS
+
+
 def _check_whole_numbers(cfg) -> None:
     """InputError naming the first of WHOLE_NUMBERS that is not a whole number (an int or a numpy
     integer, not a bool) in its range."""
@@ -106,13 +115,14 @@ class EstimatorConfig:
     max_lift, max_tilt_deg: how far set-up ICP may move a hypothesis off the plane (m) and tilt it
     (degrees); both 0: planar ICP (x, y, yaw) only. Defaults chosen on the real frames, where
     objects sit up to 17 mm and ~10 degrees off the fitted plane (BENCHMARKS.md, real frames).
-    keep_planar (on): a survivor of the root cull the 6-DoF ICP moved keeps its planar pose
-    beside it (C-PERCH, 30 s, one run each: 30 synthetic side views 0.870 against 0.852 without,
-    30 top-down RealSense views 0.923 against 0.906; real frames 11 of 14 with and without it in
-    two adjacent pairs of runs: BENCHMARKS.md "The side-view bar: what 6fa5a52 changed" and
-    "keep_planar on by default").
+    keep_planar: a survivor of the root cull the 6-DoF ICP moved keeps its planar pose beside it;
+    None (auto): on for the grid methods, off for RANSAC-Tree's grid candidates (keeps_planar).
+    C-PERCH, 30 s, one run each: 30 side views 0.870 against 0.852 without, 30 top-down views
+    0.923 against 0.906; real frames 11 of 14 both ways in two pairs (BENCHMARKS.md "keep_planar
+    on by default").
     root_keep: per model, how many hypotheses survive the root score (hypotheses.best_at_root:
-    the cheapest alone, and as many best-fitting on their unhidden part); None keeps all.
+    the cheapest alone, and as many best-fitting on their unhidden part; with keep_planar each
+    survivor the 6-DoF ICP moved brings its planar pose too); None keeps all.
     pre_render_keep: per model, how many planar-refined hypotheses go on to the 6-DoF ICP and
     rendering (those with the most ICP correspondences, per resting pose by share); None: all.
     It halves set-up (real frames, warm: YCB-V 2 15.7 -> 8.4 s, LM-O 17.9 -> 9.9 s at 1200) but
@@ -243,7 +253,7 @@ class EstimatorConfig:
     edge_search: str = "mha"
     existence_slack: float = 0.05
     ransac_collisions: bool = False
-    keep_planar: bool = True
+    keep_planar: bool | None = None
 
     def __post_init__(self) -> None:
         if self.w is None:
@@ -274,8 +284,8 @@ class EstimatorConfig:
                 also = ' or "auto"' if f != "scoring_width" else ""
                 raise InputError(f, f"must be a whole number of pixels between 16 and 4096{also}, got {v!r}")
         for f in ("ransac_collisions", "keep_planar"):
-            if not isinstance(getattr(self, f), bool):
-                raise InputError(f, f"must be true or false, got {getattr(self, f)!r}")
+            if not isinstance(getattr(self, f), bool) and not (f == "keep_planar" and self.keep_planar is None):
+                raise InputError(f, f"must be true or false{' or None (auto)' if f == 'keep_planar' else ''}, got {getattr(self, f)!r}")
         if not 0.0005 <= self.ransac_inlier_distance <= 0.2:
             raise InputError("ransac_inlier_distance", f"must be between 0.5 mm and 20 cm (in metres), got {self.ransac_inlier_distance}")
         if self.geometric not in ("ppf", "fpfh"):

@@ -8,9 +8,8 @@ are rendered once, as a scorer candidate set per model, and scored alone against
 root's successors): per model the ``root_keep`` cheapest and the ``root_keep`` best-fitting on
 their unhidden part stay (:func:`best_at_root`), then the polish (:func:`_polish`). The local 6-DoF
 ICP before the cull (``max_lift``, ``max_tilt_deg``) moves hypotheses a little off the plane; with
-``keep_planar`` (default) a survivor it moved keeps its planar pose beside it (on synthetic views,
-where objects rest exactly on the plane, the move alone took partly hidden objects off their right
-pose: BENCHMARKS.md, "The side-view bar: what 6fa5a52 changed"). With a coarser ``cull_width`` the cull
+``keep_planar`` (config.keeps_planar) a survivor it moved keeps its planar pose beside it (on synthetic
+views the move alone took partly hidden objects off their right pose). With a coarser ``cull_width`` the cull
 renders and scores on a coarser image, the survivors again at the search's. The scene tree composes
 those memoised renders with each parent's depth. Each hypothesis has a global id (gid); each model
 also gets one "not found" placement, so the search can always complete a scene.
@@ -27,6 +26,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from perch_jax.errors import InputError
+from perch_jax.estimation.config import keeps_planar
 from perch_jax.estimation.footprints import hulls as footprint_hulls
 from perch_jax.estimation.icp import apply_6dof
 from perch_jax.geometry.models import ObjectModel
@@ -410,7 +410,7 @@ def build_hypotheses(
             raise InputError("objects", f"no hypothesis of {name} fits the observed points")
         Tt = _poses(m, rests, X, Y, A, Z)
         lifts = cfg.icp and (cfg.max_lift > 0 or cfg.max_tilt_deg > 0)
-        planar = (Tt, X, Y, A) if lifts and cfg.keep_planar else None
+        planar = (Tt, X, Y, A) if lifts and keeps_planar(cfg) else None
         if lifts:
             Tt, X, Y, A = _lift(scorer, scene, name, cfg, T_ct, Tt, X, Y, A)
         cid = scorer.add_candidates(cull_scene or scene, name, T_ct @ Tt)

@@ -240,7 +240,8 @@ def test_expansion_budget_is_reproducible_and_never_an_error(scene):
     from perch_jax.estimation.hypotheses import RAISED_SHARE
 
     small = _estimate(scene, method="greedy", max_hypotheses=300)  # 300 on the table, a quarter more on tops
-    assert small.stats["hypotheses"] <= 300 * (1 + RAISED_SHARE) and small.objects
+    # and with keep_planar (the default) beside each the 6-DoF ICP moved its planar pose
+    assert small.stats["hypotheses"] <= 2 * 300 * (1 + RAISED_SHARE) and small.objects
 
 
 def test_within_budget_keeps_the_best_supported():
@@ -290,7 +291,8 @@ def _nearest(cand, model, gt_pose, diameter):
 
 def test_pre_render_keep_caps_each_model_before_rendering(scene):
     """``pre_render_keep`` caps what reaches the 6-DoF ICP and the renderer (per resting pose by
-    share, so at most the cap plus one per resting pose); "auto" cuts only for short time limits;
+    share, so at most the cap plus one per resting pose, and as many planar poses beside those
+    the 6-DoF ICP moved: ``keep_planar``, the default); "auto" cuts only for short time limits;
     a bad value names the field."""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.problem import set_up
@@ -301,7 +303,7 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
     cut = set_up(ds.observation(1, 0), objs, EstimatorConfig(root_keep=None, pre_render_keep=60, polish=False))
     for name, c in cut.hyp.cand.items():
         n_rest = len(cut.unique[name].resting)
-        assert c["n"] <= 60 + n_rest and c["n"] < full.hyp.cand[name]["n"]
+        assert c["n"] <= 2 * (60 + n_rest) and c["n"] < full.hyp.cand[name]["n"]
     for bad in (0, "some", True):
         with pytest.raises(InputError, match="pre_render_keep"):
             set_up(ds.observation(1, 0), objs, EstimatorConfig(pre_render_keep=bad))
@@ -315,8 +317,9 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
 
 @pytest.mark.parametrize("cull_width", [None, 80])
 def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene, cull_width):
-    """With the default ``root_keep`` each model keeps at most 2 x root_keep hypotheses, all of
-    them hypotheses of the uncut set, and for each ground-truth object (the partly hidden ones
+    """With the default ``root_keep`` each model keeps at most 2 x root_keep survivors (and with
+    ``keep_planar``, the default, the planar pose of each the 6-DoF ICP moved: 4 x root_keep
+    hypotheses at most), all of them hypotheses of the uncut set, and for each ground-truth object (the partly hidden ones
     included) one within ADD-S 0.1 d survives, also when the cull renders and scores at half the
     width (``cull_width`` 80). (Here the only right hypotheses of the most hidden object rank
     about 200th alone, cost 1.4 at the grid pose: the search's lazy ICP makes them good; a
@@ -336,7 +339,7 @@ def test_root_cull_keeps_the_hypotheses_nearest_the_truth(scene, cull_width):
     for g in gts:
         name = models[g.obj_id].name
         a, b = full.hyp.cand[name], cut.hyp.cand[name]
-        assert b["n"] <= min(a["n"], 2 * k) and (b["n"] < a["n"] or a["n"] <= k)
+        assert b["n"] <= min(a["n"], 2 * 2 * k) and (b["n"] < a["n"] or a["n"] <= k)
         same = np.abs(b["camera"][:, None] - a["camera"][None]).max(axis=(2, 3)) < 1e-5  # (kept, all); float32 ICP in other batches
         assert same.any(1).all()
         _, err = _nearest(a, models[g.obj_id], g.pose, info[g.obj_id].diameter)
@@ -790,7 +793,7 @@ def test_the_set_up_6dof_icp_adds_its_moves_beside_the_planar_poses(scene):
     objs = [models[g.obj_id] for g in gts]
     kw = dict(root_keep=None, polish=False, stack_on_tops=False)
     planar = set_up(ds.observation(1, 0), objs, EstimatorConfig(max_lift=0.0, max_tilt_deg=0.0, **kw))
-    both = set_up(ds.observation(1, 0), objs, EstimatorConfig(**kw))  # keep_planar: on by default
+    both = set_up(ds.observation(1, 0), objs, EstimatorConfig(**kw))  # keep_planar: auto, on for C-PERCH
     moves = set_up(ds.observation(1, 0), objs, EstimatorConfig(keep_planar=False, **kw))
     added = 0
     for name, c in planar.hyp.cand.items():
@@ -801,3 +804,10 @@ def test_the_set_up_6dof_icp_adds_its_moves_beside_the_planar_poses(scene):
         assert len(moves.hyp.cand[name]["table"]) == len(P), name
         added += n_extra
     assert added > 0
+    # None (auto, the default): on for the grid methods, off for RANSAC-Tree's grid candidates
+    from perch_jax.estimation.config import keeps_planar
+
+    assert keeps_planar(EstimatorConfig()) and keeps_planar(EstimatorConfig(method="greedy"))
+    assert not keeps_planar(EstimatorConfig(method="ransac-tree")) and keeps_planar(EstimatorConfig(method="ransac-tree", keep_planar=True))
+    with pytest.raises(InputError, match="keep_planar"):
+        EstimatorConfig(keep_planar="yes").validate()

@@ -80,8 +80,9 @@ def test_a_job_survives_kill_9_and_cancel_stops_within_a_frame(data_dir):
             assert c.get(f"/v1/jobs/{a}").json()["frames_done"] <= n_at_cancel + 1
             assert c.get(f"/v1/jobs/{b}").json()["frames_done"] == 0
             assert c.get("/v1/jobs/j-nope").status_code == 404
-            bad = c.post("/v1/jobs", json={"bop": "../..", "config": CONFIG})
-            assert bad.status_code == 422 and bad.json()["field"] == "bop"
+            for rel in ("../..", "bench\x00"):  # outside the data dir; a NUL no path can hold (was a 500)
+                bad = c.post("/v1/jobs", json={"bop": rel, "config": CONFIG})
+                assert bad.status_code == 422 and bad.json()["field"] == "bop", rel
     finally:
         stop_server(proc)
 
