@@ -33,7 +33,7 @@ def run_method(ds, scenes, method, a, out):
             res, e, dt = estimate_image(ds, s, i, ids, cfg)
             ests += e
             print(
-                f"{method} scene {s} image {i}: {len(ids)} objects, {res.status}, {dt:.1f} s (set-up {res.stats.get('setup_seconds', 0):.1f} s), not found {res.stats.get('not_found')}",
+                f"{method} scene {s} image {i}: {len(ids)} objects, {res.status}, {dt:.1f} s (set-up {res.stats.get('setup_seconds', 0):.1f} s), not found {res.stats.get('not_found')}, not polished {res.stats.get('unpolished', [])}",
                 file=sys.stderr,
                 flush=True,
             )

@@ -11,6 +11,7 @@ import numpy as np
 from perch_jax.errors import InputError
 
 SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering
+SETUP_SHARE = 0.6  # of the time limit: a model's polish that would end past it is skipped (hypotheses.py)
 METHODS = ("perch", "cperch", "d2p", "greedy", "bficp", "ransac-tree", "ransac-greedy")
 EDGE_SEARCHES = ("mha", "aee", "lazy-wa")  # ransac-tree's episode searches (edge_search)
 SEARCH_VARIANTS = ("focal", "plus", "unconstrained")  # the tree searches' Improved MHA* variant (search_variant)
@@ -99,7 +100,9 @@ class EstimatorConfig:
     discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
     alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
     time_limit: seconds for everything, set-up included (the best scene found so far is
-    returned); max_expansions: a budget of expansions over all searches (each may overshoot it by
+    returned); a model's polish that would end past SETUP_SHARE of it is skipped (stats
+    ``unpolished``, empty when every model was polished);
+    max_expansions: a budget of expansions over all searches (each may overshoot it by
     one round of its queues: 2 for C-PERCH), which makes a run
     reproducible on any machine when the time limit is not reached; anytime: keep searching
     with w falling towards 1 after a solution, while time and expansions are left; clutter: for

@@ -29,6 +29,7 @@ from perch_jax.errors import InputError
 from perch_jax.estimation.config import keeps_planar
 from perch_jax.estimation.footprints import hulls as footprint_hulls
 from perch_jax.estimation.icp import apply_6dof
+from perch_jax.estimation.tops import tops
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.geometry.volume import sample_surface
 from perch_jax.scene.table import table_poses
@@ -46,12 +47,6 @@ POLISH_REACH = 3.0
 POLISH_TILT = 2.0
 POLISH_ITERATIONS = 25
 POLISH_SAMPLES = 400
-# Observed tops an object may rest on (see tops()): at least 1.5 cm above the table, 10 points
-# and 40 % of a cell's points above that height in one 5 mm slab.
-TOP_MIN_HEIGHT = 0.015
-TOP_BIN = 0.005
-TOP_MIN_POINTS = 10
-TOP_SHARE = 0.4
 # places for hypotheses on observed tops, besides the table's: a share of root_keep per ranking
 # of the root cull (best_at_root) and of max_hypotheses in the grid budget (_within_budget)
 RAISED_SHARE = 0.25
@@ -70,6 +65,8 @@ class Hypotheses:
       null_gid: model name -> the gid of its "not found" placement.
       n: the number of hypotheses (not-found placements excluded).
       n_grid: the number of grid hypotheses before the budget, ICP and pruning.
+      unpolished: the models whose polish was skipped to keep the set-up within SETUP_SHARE of
+        the time limit (their survivors as the set-up ICP left them).
     """
 
     cand: dict
@@ -77,6 +74,7 @@ class Hypotheses:
     null_gid: dict
     n: int
     n_grid: int = 0
+    unpolished: tuple = ()
 
 
 def yaw_period(model: ObjectModel, rest_T: np.ndarray, tol: float = 0.002) -> float:
@@ -111,32 +109,6 @@ class Grid(NamedTuple):
     yaw: np.ndarray
     support: np.ndarray
     z: np.ndarray
-
-
-def tops(points: np.ndarray, cells: np.ndarray, radius: float) -> np.ndarray:
-    """(C,) the height of an observed horizontal top per grid cell (NaN where none): something
-    an object may rest on besides the table.
-
-    Of the object points (P, 3, table frame) within ``radius`` of a cell in x-y and higher than
-    TOP_MIN_HEIGHT, a top is the most populated TOP_BIN-high slab if it holds at least
-    TOP_MIN_POINTS of them and TOP_SHARE of them (a vertical face spreads over many slabs; a
-    horizontal face lies in one); its height is their median.
-    """
-    out = np.full(len(cells), np.nan)
-    if len(points) == 0:
-        return out
-    kd = cKDTree(points[:, :2])
-    for c, idx in enumerate(kd.query_ball_point(cells, radius)):
-        z = points[idx, 2]
-        z = z[z > TOP_MIN_HEIGHT]
-        if len(z) < TOP_MIN_POINTS:
-            continue
-        b = np.floor(z / TOP_BIN).astype(int)
-        vals, counts = np.unique(b, return_counts=True)
-        k = int(np.argmax(counts))
-        if counts[k] >= max(TOP_MIN_POINTS, TOP_SHARE * len(z)):
-            out[c] = float(np.median(z[b == vals[k]]))
-    return out
 
 
 def _grid(model: ObjectModel, cells: np.ndarray, tree: cKDTree, yaw_step_deg: float, top: np.ndarray | None = None) -> Grid:
@@ -362,6 +334,7 @@ def build_hypotheses(
     t0: float,
     search_scene: str | None = None,
     cull_scene: str | None = None,
+    setup_end: float | None = None,
 ) -> Hypotheses:
     """Generate, refine and render every model's hypotheses (see the module docstring).
 
@@ -376,6 +349,8 @@ def build_hypotheses(
       cull_scene: the same frame at a coarser resolution, where every hypothesis is rendered and
         scored for the root cull (``search_scene`` must then be given: the survivors are
         rendered again there); None: ``scene``.
+      setup_end: a model's polish that would end after this (time.perf_counter()) is skipped
+        (``unpolished``); None: every model is polished.
     """
     x0, x1, y0, y1 = region
     xs = np.arange(x0, x1 + 1e-9, cfg.grid_step)
@@ -384,6 +359,7 @@ def build_hypotheses(
     cells = np.stack([GX.reshape(-1), GY.reshape(-1)], 1)
     tree = cKDTree(cloud[:, :2])
     cand, gid_of, total = {}, [], 0
+    polish_s, unpolished = [], []  # the polish, the set-up's one optional step, timed
     top = tops(cloud, cells, cfg.grid_step) if cfg.stack_on_tops else None
     grids = {name: _grid(m, cells, tree, cfg.yaw_step_deg, top) for name, m in models.items()}
     for name, g in grids.items():
@@ -424,9 +400,14 @@ def build_hypotheses(
         n_planar = 0 if moved is None else int(moved.sum())
         if n_planar:  # the moved survivors' planar poses, after them, beside their (polished) moves
             rests, Z, Tt, X, Y, A = (np.concatenate([a, b[moved]]) for a, b in zip((rests, Z, Tt, X, Y, A), (rests, Z, *planar)))
-        if lifts and cfg.polish:
+        late = setup_end is not None and time.perf_counter() + (np.mean(polish_s) if polish_s else 0.0) > setup_end
+        if lifts and cfg.polish and late:
+            unpolished.append(name)
+        if lifts and cfg.polish and not late:
             scorer.drop_candidates(cid)
+            tp = time.perf_counter()
             cid, rests, X, Y, A, Tt, Z = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, Tt, Z, n_planar)
+            polish_s.append(time.perf_counter() - tp)
         elif search_scene is not None or n_planar:  # rendered again at the search's resolution (with the planar poses)
             cid_coarse, cid = cid, scorer.add_candidates(search_scene or scene, name, T_ct @ Tt)
             scorer.drop_candidates(cid_coarse)
@@ -446,5 +427,6 @@ def build_hypotheses(
         null_gid[name] = len(gid_of)
         gid_of.append((name, -1))
     per_model = ", ".join(f"{n}: {c['n']}" for n, c in cand.items())
-    say(f"{total} hypotheses rendered ({per_model}) [{time.perf_counter() - t0:.1f} s]")
-    return Hypotheses(cand, gid_of, null_gid, total, n_grid)
+    cut = f"; not polished, for time: {', '.join(unpolished)}" if unpolished else ""
+    say(f"{total} hypotheses rendered ({per_model}){cut} [{time.perf_counter() - t0:.1f} s]")
+    return Hypotheses(cand, gid_of, null_gid, total, n_grid, tuple(unpolished))

@@ -14,7 +14,7 @@ from collections import Counter
 import numpy as np
 
 from perch_jax.errors import InputError
-from perch_jax.estimation.config import EstimatorConfig
+from perch_jax.estimation.config import SETUP_SHARE, EstimatorConfig
 from perch_jax.estimation.hypotheses import Hypotheses, build_hypotheses
 from perch_jax.estimation.icp import ObservedCloud
 from perch_jax.geometry.camera import Camera
@@ -217,8 +217,10 @@ def set_up(
     )
 
 
-def build(frame: Frame, config: EstimatorConfig) -> Problem:
-    """The rest of :func:`set_up` on a prepared frame: register it, build the hypotheses."""
+def build(frame: Frame, config: EstimatorConfig, setup_deadline: bool = True) -> Problem:
+    """The rest of :func:`set_up` on a prepared frame: register it, build the hypotheses. With
+    ``setup_deadline`` and a time limit, a model's polish that would end past SETUP_SHARE of the
+    limit is skipped (``hyp.unpolished``)."""
     say, t0, models, unique, pre, T_ct, T_tc, scorer = (
         frame.say,
         frame.t0,
@@ -263,6 +265,7 @@ def build(frame: Frame, config: EstimatorConfig) -> Problem:
         t0,
         search_scene=fine or (scene if coarse else None),
         cull_scene=coarse,
+        setup_end=t0 + SETUP_SHARE * config.time_limit if setup_deadline and config.time_limit is not None else None,
     )
     if coarse is not None:
         scorer.drop_scene(coarse)

@@ -670,7 +670,7 @@ def test_estimate_cli_writes_bop_results(scene, tmp_path, capsys):
 def test_tops_find_horizontal_surfaces_not_vertical_faces():
     """tops(): a cell over a flat top at 4 cm reports 4 cm; a cell seeing only a vertical face
     (points spread over 0-12 cm) and a cell with points on the table only report none."""
-    from perch_jax.estimation.hypotheses import tops
+    from perch_jax.estimation.tops import tops
 
     rng = np.random.default_rng(0)
     flat = np.c_[rng.uniform(-0.02, 0.02, (200, 2)), 0.04 + rng.normal(0, 0.001, 200)]
@@ -811,3 +811,39 @@ def test_the_set_up_6dof_icp_adds_its_moves_beside_the_planar_poses(scene):
     assert not keeps_planar(EstimatorConfig(method="ransac-tree")) and keeps_planar(EstimatorConfig(method="ransac-tree", keep_planar=True))
     with pytest.raises(InputError, match="keep_planar"):
         EstimatorConfig(keep_planar="yes").validate()
+
+
+def test_the_polish_is_skipped_for_time_and_said(scene):
+    """A set-up that passes SETUP_SHARE of the time limit skips the polish of the models still
+    to come, and the result says which (``stats["unpolished"]``): at a 0.2-s limit every model's
+    (the first polish would already end past 0.12 s), and its hypotheses are exactly those of a
+    set-up with no polish; with no time limit, or with ``build(..., setup_deadline=False)`` (RANSAC-Tree's
+    grid candidates), none is skipped. (The 0.2-s estimate itself ends in the depth-first
+    fallback: set-up alone takes seconds.)"""
+    from perch_jax.estimation.config import SETUP_SHARE, EstimatorConfig
+    from perch_jax.estimation.problem import set_up
+
+    ds, gts, models = scene
+    objs = [models[g.obj_id] for g in gts]
+    names = sorted({m.name for m in objs})
+    kw = dict(pre_render_keep=None, stack_on_tops=False)  # "auto" would cut for a short limit
+    assert 0 < SETUP_SHARE < 1
+    rushed = set_up(ds.observation(1, 0), objs, EstimatorConfig(time_limit=0.2, **kw))
+    assert sorted(rushed.hyp.unpolished) == names
+    unpolished = set_up(ds.observation(1, 0), objs, EstimatorConfig(time_limit=None, polish=False, **kw))
+    assert unpolished.hyp.unpolished == ()
+    for name in names:
+        a, b = rushed.hyp.cand[name]["camera"], unpolished.hyp.cand[name]["camera"]
+        assert a.shape == b.shape and np.allclose(a, b, atol=1e-6), name
+    full = set_up(ds.observation(1, 0), objs, EstimatorConfig(time_limit=None, **kw))
+    assert full.hyp.unpolished == ()
+    # and the polish does move poses here, so the equality above is the skip, not a no-op
+    moved = [n for n in names if not np.allclose(full.hyp.cand[n]["camera"], unpolished.hyp.cand[n]["camera"], atol=1e-6)]
+    assert moved
+    res = _estimate(scene, time_limit=0.2, **kw)
+    assert sorted(res.stats["unpolished"]) == names and res.status in ("fallback", "time_limit")
+    # RANSAC-Tree's grid candidates are always polished (build's setup_deadline=False)
+    from perch_jax.estimation.problem import build, prepare
+
+    cfg = EstimatorConfig(time_limit=0.2, **kw)
+    assert build(prepare(ds.observation(1, 0), objs, cfg), cfg, setup_deadline=False).hyp.unpolished == ()
