@@ -32,6 +32,16 @@ WHOLE_NUMBERS = (
 )
 
 
+def setup_deadline(t0: float, cfg) -> float | None:
+    """When (time.perf_counter()) the set-up's polish stops starting: SETUP_SHARE of
+    ``cfg.time_limit`` after ``t0``; None (every model polished) with no time limit or one of at
+    most SHORT_TIME_LIMIT, where the real frames lost LM-O's can and YCB-V 2's potted meat can
+    to the cut and gained no time, twice (BENCHMARKS.md "A deadline for the polish")."""
+    if cfg.time_limit is None or cfg.time_limit <= SHORT_TIME_LIMIT:
+        return None
+    return t0 + SETUP_SHARE * cfg.time_limit
+
+
 def keeps_planar(cfg) -> bool:
     """``cfg.keep_planar`` resolved: None (auto) is on for the grid methods and off for
     RANSAC-Tree's grid candidates. On a stacked 6-DoF scene (where most survivors move, and the
@@ -100,8 +110,8 @@ class EstimatorConfig:
     discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
     alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
     time_limit: seconds for everything, set-up included (the best scene found so far is
-    returned); a model's polish that would end past SETUP_SHARE of it is skipped (stats
-    ``unpolished``, empty when every model was polished);
+    returned); above SHORT_TIME_LIMIT a model's polish that would end past SETUP_SHARE of it
+    is skipped (``setup_deadline``; stats ``unpolished``, empty when every model was polished);
     max_expansions: a budget of expansions over all searches (each may overshoot it by
     one round of its queues: 2 for C-PERCH), which makes a run
     reproducible on any machine when the time limit is not reached; anytime: keep searching

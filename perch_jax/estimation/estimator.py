@@ -249,7 +249,7 @@ def estimate(
         hypotheses_scored=tree.hypotheses_scored,
         seconds=round(time.perf_counter() - t0, 3),
         setup_seconds=round(setup_seconds, 3),
-        unpolished=list(problem.hyp.unpolished),  # polish skipped for time (config.SETUP_SHARE)
+        unpolished=list(problem.hyp.unpolished),  # polish skipped for time (config.setup_deadline)
         not_found=sorted(tree.gid_of[g][0] for g in gids if tree.gid_of[g][1] < 0),
     )
     return Result(

@@ -27,10 +27,10 @@ def grid_candidates(frame: Frame, cfg: EstimatorConfig, n: int) -> dict[str, np.
     (the root cull's two rankings), so k <= 2n; a hypothesis that shows too little of itself to
     be a successor (``cfg.shown``) is not one. Cheapest first. The set-up's scenes and candidate
     sets are dropped from the scorer after. Every model is polished, whatever the time limit:
-    with the polish cut for time (SETUP_SHARE) LM-O's can lost its only right candidate
+    with the polish cut for time (config.setup_deadline) LM-O's can lost its only right candidate
     (BENCHMARKS.md "A deadline for the polish")."""
     try:
-        prob = build(frame, cfg, setup_deadline=False)
+        prob = build(frame, cfg, setup_end=None)
     except InputError as e:  # a model with no grid hypothesis: RANSAC-Tree goes on with its own candidates
         if e.field != "objects":
             raise

@@ -65,8 +65,8 @@ class Hypotheses:
       null_gid: model name -> the gid of its "not found" placement.
       n: the number of hypotheses (not-found placements excluded).
       n_grid: the number of grid hypotheses before the budget, ICP and pruning.
-      unpolished: the models whose polish was skipped to keep the set-up within SETUP_SHARE of
-        the time limit (their survivors as the set-up ICP left them).
+      unpolished: the models whose polish was skipped to keep the set-up within its deadline
+        (config.setup_deadline; their survivors as the set-up ICP left them).
     """
 
     cand: dict

@@ -14,7 +14,7 @@ from collections import Counter
 import numpy as np
 
 from perch_jax.errors import InputError
-from perch_jax.estimation.config import SETUP_SHARE, EstimatorConfig
+from perch_jax.estimation.config import EstimatorConfig, setup_deadline
 from perch_jax.estimation.hypotheses import Hypotheses, build_hypotheses
 from perch_jax.estimation.icp import ObservedCloud
 from perch_jax.geometry.camera import Camera
@@ -217,10 +217,10 @@ def set_up(
     )
 
 
-def build(frame: Frame, config: EstimatorConfig, setup_deadline: bool = True) -> Problem:
-    """The rest of :func:`set_up` on a prepared frame: register it, build the hypotheses. With
-    ``setup_deadline`` and a time limit, a model's polish that would end past SETUP_SHARE of the
-    limit is skipped (``hyp.unpolished``)."""
+def build(frame: Frame, config: EstimatorConfig, setup_end: float | str | None = "auto") -> Problem:
+    """The rest of :func:`set_up` on a prepared frame: register it, build the hypotheses. A
+    model's polish that would end after ``setup_end`` (time.perf_counter()) is skipped
+    (``hyp.unpolished``); "auto": config.setup_deadline; None: every model is polished."""
     say, t0, models, unique, pre, T_ct, T_tc, scorer = (
         frame.say,
         frame.t0,
@@ -265,7 +265,7 @@ def build(frame: Frame, config: EstimatorConfig, setup_deadline: bool = True) ->
         t0,
         search_scene=fine or (scene if coarse else None),
         cull_scene=coarse,
-        setup_end=t0 + SETUP_SHARE * config.time_limit if setup_deadline and config.time_limit is not None else None,
+        setup_end=setup_deadline(t0, config) if setup_end == "auto" else setup_end,
     )
     if coarse is not None:
         scorer.drop_scene(coarse)

@@ -814,36 +814,36 @@ def test_the_set_up_6dof_icp_adds_its_moves_beside_the_planar_poses(scene):
 
 
 def test_the_polish_is_skipped_for_time_and_said(scene):
-    """A set-up that passes SETUP_SHARE of the time limit skips the polish of the models still
-    to come, and the result says which (``stats["unpolished"]``): at a 0.2-s limit every model's
-    (the first polish would already end past 0.12 s), and its hypotheses are exactly those of a
-    set-up with no polish; with no time limit, or with ``build(..., setup_deadline=False)`` (RANSAC-Tree's
-    grid candidates), none is skipped. (The 0.2-s estimate itself ends in the depth-first
-    fallback: set-up alone takes seconds.)"""
-    from perch_jax.estimation.config import SETUP_SHARE, EstimatorConfig
-    from perch_jax.estimation.problem import set_up
+    """A set-up past its deadline skips the polish of the models still to come and says which
+    (``hyp.unpolished``, ``stats["unpolished"]``): with a deadline already passed every model's,
+    and its hypotheses are exactly those of a set-up with no polish (which differ from the
+    polished ones); with none (RANSAC-Tree's grid candidates) no model's. The deadline
+    (config.setup_deadline) is SETUP_SHARE of a time limit above SHORT_TIME_LIMIT, none at or
+    below it, so a 0.2-s estimate polishes every model (and ends in the fallback)."""
+    import time
 
+    from perch_jax.estimation.config import SETUP_SHARE, SHORT_TIME_LIMIT, EstimatorConfig, setup_deadline
+    from perch_jax.estimation.problem import build, prepare, set_up
+
+    assert setup_deadline(5.0, EstimatorConfig(time_limit=60.0)) == 5.0 + SETUP_SHARE * 60.0
+    assert setup_deadline(5.0, EstimatorConfig(time_limit=SHORT_TIME_LIMIT)) is None
+    assert setup_deadline(5.0, EstimatorConfig(time_limit=None)) is None
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts]
     names = sorted({m.name for m in objs})
     kw = dict(pre_render_keep=None, stack_on_tops=False)  # "auto" would cut for a short limit
-    assert 0 < SETUP_SHARE < 1
-    rushed = set_up(ds.observation(1, 0), objs, EstimatorConfig(time_limit=0.2, **kw))
+    cfg = EstimatorConfig(time_limit=60.0, **kw)
+    rushed = build(prepare(ds.observation(1, 0), objs, cfg), cfg, setup_end=time.perf_counter())
     assert sorted(rushed.hyp.unpolished) == names
     unpolished = set_up(ds.observation(1, 0), objs, EstimatorConfig(time_limit=None, polish=False, **kw))
     assert unpolished.hyp.unpolished == ()
     for name in names:
         a, b = rushed.hyp.cand[name]["camera"], unpolished.hyp.cand[name]["camera"]
         assert a.shape == b.shape and np.allclose(a, b, atol=1e-6), name
-    full = set_up(ds.observation(1, 0), objs, EstimatorConfig(time_limit=None, **kw))
+    full = build(prepare(ds.observation(1, 0), objs, cfg), cfg, setup_end=None)
     assert full.hyp.unpolished == ()
     # and the polish does move poses here, so the equality above is the skip, not a no-op
     moved = [n for n in names if not np.allclose(full.hyp.cand[n]["camera"], unpolished.hyp.cand[n]["camera"], atol=1e-6)]
     assert moved
     res = _estimate(scene, time_limit=0.2, **kw)
-    assert sorted(res.stats["unpolished"]) == names and res.status in ("fallback", "time_limit")
-    # RANSAC-Tree's grid candidates are always polished (build's setup_deadline=False)
-    from perch_jax.estimation.problem import build, prepare
-
-    cfg = EstimatorConfig(time_limit=0.2, **kw)
-    assert build(prepare(ds.observation(1, 0), objs, cfg), cfg, setup_deadline=False).hyp.unpolished == ()
+    assert res.stats["unpolished"] == [] and res.status in ("fallback", "time_limit")
