@@ -35,8 +35,9 @@ WHOLE_NUMBERS = (
 def setup_deadline(t0: float, cfg) -> float | None:
     """When (time.perf_counter()) the set-up's polish stops starting: SETUP_SHARE of
     ``cfg.time_limit`` after ``t0``; None (every model polished) with no time limit or one of at
-    most SHORT_TIME_LIMIT, where the real frames lost LM-O's can and YCB-V 2's potted meat can
-    to the cut and gained no time, twice (BENCHMARKS.md "A deadline for the polish")."""
+    most SHORT_TIME_LIMIT: at 10 s the cut lost the real frames LM-O's can and YCB-V 2's potted
+    meat can, gained YCB-V 2's sugar box and saved no time, in two pairs of runs (BENCHMARKS.md
+    "A deadline for the polish")."""
     if cfg.time_limit is None or cfg.time_limit <= SHORT_TIME_LIMIT:
         return None
     return t0 + SETUP_SHARE * cfg.time_limit
