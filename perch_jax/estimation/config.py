@@ -297,9 +297,10 @@ class EstimatorConfig:
             if v is not None and not (isinstance(v, int) and 16 <= v <= 4096):
                 also = ' or "auto"' if f != "scoring_width" else ""
                 raise InputError(f, f"must be a whole number of pixels between 16 and 4096{also}, got {v!r}")
-        for f in ("ransac_collisions", "keep_planar"):
-            if not isinstance(getattr(self, f), bool) and not (f == "keep_planar" and self.keep_planar is None):
-                raise InputError(f, f"must be true or false{' or None (auto)' if f == 'keep_planar' else ''}, got {getattr(self, f)!r}")
+        for f, auto in (("ransac_collisions", ""), ("keep_planar", " or None (auto)")):
+            v = getattr(self, f)
+            if not isinstance(v, bool) and not (auto and v is None):
+                raise InputError(f, f"must be true or false{auto}, got {v!r}")
         if not 0.0005 <= self.ransac_inlier_distance <= 0.2:
             raise InputError("ransac_inlier_distance", f"must be between 0.5 mm and 20 cm (in metres), got {self.ransac_inlier_distance}")
         if self.geometric not in ("ppf", "fpfh"):

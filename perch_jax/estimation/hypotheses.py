@@ -400,10 +400,11 @@ def build_hypotheses(
         n_planar = 0 if moved is None else int(moved.sum())
         if n_planar:  # the moved survivors' planar poses, after them, beside their (polished) moves
             rests, Z, Tt, X, Y, A = (np.concatenate([a, b[moved]]) for a, b in zip((rests, Z, Tt, X, Y, A), (rests, Z, *planar)))
-        late = setup_end is not None and time.perf_counter() + (np.mean(polish_s) if polish_s else 0.0) > setup_end
-        if lifts and cfg.polish and late:
+        polish = lifts and cfg.polish
+        if polish and setup_end is not None and time.perf_counter() + (np.mean(polish_s) if polish_s else 0.0) > setup_end:
+            polish = False
             unpolished.append(name)
-        if lifts and cfg.polish and not late:
+        if polish:
             scorer.drop_candidates(cid)
             tp = time.perf_counter()
             cid, rests, X, Y, A, Tt, Z = _polish(scorer, search_scene or scene, name, m, cfg, T_ct, rests, X, Y, A, Tt, Z, n_planar)
