@@ -178,9 +178,13 @@ def estimate_table(
     """RANSAC support plane of a depth observation (see the module docstring).
 
     Up to ``max_planes`` up-facing planes are extracted one after the other (each removing its
-    inliers); the table is the lowest of those with points standing on them (1-30 cm above, over
-    the plane's surface) -- not simply the largest plane: a floor can be larger than a table top,
-    and the top of a large box near the camera can hold as many points as a half-hidden table.
+    inliers), less those that are pieces of a larger one's surface (:func:`distinct_surfaces`);
+    the table is the one the things standing on them rest on (:func:`resting_votes`) -- not
+    simply the largest plane (a floor can be larger than a table top, and the top of a large box
+    near the camera can hold as many points as a half-hidden table), nor the lowest (LM-O's
+    objects stand on a board 13 mm above the table beside it). When nothing in view touches a
+    plane (a camera straight above), the lowest of those with points standing on them (1-30 cm
+    above, over the plane's surface).
 
     With no ``up_hint`` nothing is assumed of the camera's roll or elevation: "up" is first found
     as the normal of the plane things stand on (:func:`find_up`), then the table is looked for
@@ -226,15 +230,21 @@ def estimate_table(
         # pixels, the flying pixels of its edges, neither)
         rms = float(np.sqrt(np.mean((allp[inl.reshape(-1)] @ n + d) ** 2)))
         stand, _ = _standing(P, valid, inl, n, d, walls, lo=np.maximum(3 * depth_sigma(allp[:, 2]), max(0.01, 4 * rms)))
-        candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl, rms))
+        candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl, rms, stand))
     if not candidates:
         raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
-    # The table is the lowest surface things stand on: among the planes with at least a quarter of
-    # the best support, the one furthest below the camera (a box top can rival a half-hidden
-    # table; a floor has nothing standing on it in view).
-    top = max(c[0] for c in candidates)
-    supported = [c for c in candidates if c[0] >= 0.25 * top]
-    _, _, n, d, inl, rms = max(supported, key=lambda c: c[3])
+    candidates = distinct_surfaces(candidates)
+    votes = resting_votes(P, candidates)
+    if votes.max() > 0:
+        # the table is the surface the objects rest on: the plane most object pixels touch
+        _, _, n, d, inl, rms, _ = candidates[int(np.argmax(votes))]
+    else:
+        # no contact in view (a camera straight above sees only tops): the lowest surface things
+        # stand on, among the planes with at least a quarter of the best support (a box top can
+        # rival a half-hidden table; a floor has nothing standing on it in view)
+        top = max(c[0] for c in candidates)
+        supported = [c for c in candidates if c[0] >= 0.25 * top]
+        _, _, n, d, inl, rms, _ = max(supported, key=lambda c: c[3])
     q = allp[inl.reshape(-1)]
     # Table frame: z = n; x = camera x projected on the plane; origin below the inliers' centroid.
     x, y = _plane_axes(n)
@@ -253,6 +263,74 @@ def estimate_table(
 
 
 UP_TOLERANCE_DEG = 20.0  # the table is looked for this close to the "up" that find_up found
+SAME_SURFACE = 0.5  # a plane with this share of its inliers beside a larger plane's is a piece of it
+MIN_BLOB = 100  # pixels: smaller connected pieces of what stands on the planes are not objects
+SINK = 0.005  # m: a thing's lowest points this far below a plane (or 3 sigma of the noise) are in it
+
+
+def distinct_surfaces(candidates: list) -> list:
+    """The candidate planes less those that are pieces of a larger one's surface.
+
+    A sensor's depth distortion and noise split one table into several planes: the first RANSAC
+    plane takes the core of the surface, and what is left of it beyond the inlier band (its
+    far rim, its noisy fringe) fits a second plane a few degrees and centimetres off, whose
+    inliers lie among the first's (YCB-V scene 1: 82 % within 2 pixels of them). Such a plane
+    is dropped: a plane of its own, like a board on the table or a box top, lies beside the
+    larger plane's pixels only along its edge. ``candidates`` are tuples whose items 1 and 4 are
+    the inlier count and the (H, W) inlier mask.
+    """
+    kept = []
+    for c in sorted(candidates, key=lambda c: -c[1]):
+        inl = c[4]
+        if any((inl & ndimage.binary_dilation(k[4], iterations=2)).sum() >= SAME_SURFACE * inl.sum() for k in kept):
+            continue
+        kept.append(c)
+    return kept
+
+
+def resting_votes(P: np.ndarray, candidates: list) -> np.ndarray:
+    """(len(candidates),) pixels of the things standing on the planes that rest on each plane.
+
+    What stands on any of the planes, less the planes' own surfaces (their inliers, dilated by
+    2 pixels), is cut into connected pieces (of ``MIN_BLOB`` pixels or more); each piece rests on
+    the nearest plane below its lowest points (their 2nd percentile of height), of those it
+    stands on (half its pixels in the plane's standing mask: over its surface), that it does not
+    sink into by more than max(SINK, 3 sigma of the depth noise at the piece) (a plane tilted
+    through the objects is not under them), if it reaches down to within max(CONTACT_HEIGHT,
+    3 sigma) of it (the contact band left after the planes' dilated inliers: 10-13 mm on the
+    real frames). A piece whose lowest visible
+    point is higher above every plane (a camera straight above sees only tops) votes for none.
+    Objects on a board on a table rest on the board (LM-O), things on a box top on the box, the
+    box and what stands beside it on the table. ``P`` is (H, W, 3) camera-frame points;
+    ``candidates`` are tuples (support, inliers, n, d, inlier mask, rms, standing mask).
+    """
+    planes = np.zeros(P.shape[:2], bool)
+    things = np.zeros(P.shape[:2], bool)
+    for c in candidates:
+        planes |= ndimage.binary_dilation(c[4], iterations=2)
+        things |= c[6]
+    things &= ~planes
+    lab, k = ndimage.label(things)
+    N = np.stack([c[2] for c in candidates])
+    D = np.array([c[3] for c in candidates])
+    votes = np.zeros(len(candidates))
+    for b, sl in enumerate(ndimage.find_objects(lab), start=1):
+        if sl is None:
+            continue
+        piece = lab[sl] == b
+        if piece.sum() < MIN_BLOB:
+            continue
+        pts = P[sl][piece]
+        gaps = np.percentile(pts @ N.T + D, 2, axis=0)
+        sigma3 = 3 * float(depth_sigma(np.median(pts[:, 2])))
+        over = np.array([c[6][sl][piece].mean() >= 0.5 for c in candidates])  # over the plane's surface
+        gaps = np.where(over & (gaps >= -max(sigma3, SINK)), gaps, np.inf)  # a plane it sinks into is not under it
+        j = int(np.argmin(gaps))
+        if gaps[j] <= max(CONTACT_HEIGHT, sigma3):
+            votes[j] += len(pts)
+    return votes
+
+
 CONTACT_HEIGHT = 0.015  # points this close above a support plane touch it (m)
 WALL_AREA = 0.2  # m^2: a flat patch this large is no object's side (a YCB pitcher's is ~0.05)
 

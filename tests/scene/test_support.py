@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+import pathlib
 
 import numpy as np
 import pytest
@@ -94,6 +96,53 @@ def test_wide_top_down_realsense_view_takes_the_table_not_the_far_floor():
     obs, T_ct, _ = tabletop_frame(rng, wall=False, elevation=88, distance=1.0, noise="realsense", cam=sensor_camera("realsense", 1280, 720))
     ang, dist, _ = plane_error(estimate_table(obs), T_ct)
     assert ang < 1.0 and dist < 0.003, (ang, dist)
+
+
+def test_objects_on_a_board_rest_on_the_board_not_on_the_table_beside_it():
+    """Objects on a board (25 mm thick) with the table showing beside it and a box of clutter on
+    that table, as on LM-O (whose board is 13 mm): the support is the board's top, where the
+    objects touch, not the lowest plane with something on it (which the table beside the board
+    also is). (With a 13-mm board in this view RANSAC's first plane runs 2 degrees tilted
+    through the board and the table both, so the board is never a candidate: not covered here.)"""
+    rng = np.random.default_rng(3)
+    cam = Camera(*YCBV_K, 640, 480)
+    T_ct = look_at_table(0.9, 50, 30.0, (0.0, 0.0, 0.0))
+    board_top = T_ct @ trimesh.transformations.translation_matrix([0, 0, 0.025])
+    parts = [
+        (trimesh.creation.box(extents=(1.6, 1.2, 0.04)), trimesh.transformations.translation_matrix([0, 0, -0.02])),
+        (trimesh.creation.box(extents=(0.42, 0.36, 0.025)), trimesh.transformations.translation_matrix([0, 0, 0.0125])),
+        (trimesh.creation.box(extents=(0.1, 0.1, 0.08)), trimesh.transformations.translation_matrix([-0.35, 0.1, 0.04])),
+    ]
+    objs = [trimesh.creation.cylinder(0.035, 0.12), trimesh.creation.box((0.08, 0.14, 0.06)), trimesh.creation.icosphere(2, 0.04)]
+    for m, (x, y) in zip(objs, [(-0.08, 0.02), (0.05, -0.04), (0.1, 0.08)]):
+        parts.append((m, trimesh.transformations.translation_matrix([x, y, 0.025 - m.bounds[0, 2]])))
+    depth, _, _ = render_scene(cam, T_ct, [(build_meshlets(m.vertices, m.faces, False), T) for m, T in parts])
+    obs = make_observation(apply_noise(depth, "kinect", rng, fx=cam.fx), cam)
+    ang, dist, _ = plane_error(estimate_table(obs), board_top)
+    assert ang < 1.0 and dist < 0.003, (ang, dist)
+
+
+REAL = pathlib.Path(os.environ.get("PERCH_JAX_REAL", pathlib.Path(__file__).resolve().parents[3] / "shared" / "real"))
+
+
+@pytest.mark.parametrize("dataset, scene, im", [("lmo", 2, 3), ("ycbv", 1, 0)])
+def test_real_frames_support_is_what_the_annotated_objects_stand_on(dataset, scene, im):
+    """On the shared real frames the table found is the surface under the annotated objects: the
+    median |height| of their lowest points above it is at most 6 mm (measured 4.5 mm on LM-O, whose
+    objects stand on a board 13 mm above the table beside it, and 0.7 mm on YCB-V scene 1, whose
+    table splits into a core and a tilted rim; the lowest supported plane gave 11 and 9.6 mm).
+    YCB-V scene 2 is left out: its annotated objects sink 6-13 mm into every plane in view."""
+    if not (REAL / dataset).is_dir():
+        pytest.skip(f"{REAL / dataset} absent")
+    from perch_jax.data.bop import BopDataset
+
+    ds = BopDataset(REAL / dataset)
+    t = estimate_table(ds.observation(scene, im))
+    lows = []
+    for g in ds.ground_truth(scene, im):
+        v = ds.load_model(g.obj_id).mesh.vertices @ g.pose[:3, :3].T + g.pose[:3, 3]
+        lows.append(float(t.height(v).min()))
+    assert np.median(np.abs(lows)) <= 0.006, np.round(np.array(lows) * 1000, 1)
 
 
 def test_up_hint_keeps_the_search_near_it():
