@@ -179,7 +179,9 @@ def estimate_table(
 
     Up to ``max_planes`` up-facing planes are extracted one after the other (each removing its
     inliers), less those that are pieces of a larger one's surface (:func:`distinct_surfaces`);
-    the table is the one the things standing on them rest on (:func:`resting_votes`) -- not
+    of those with at least ``LARGE_SHARE`` of the largest one's inliers (a smaller plane is an
+    object's top or face), the table is the one the things standing on them rest on
+    (:func:`resting_votes`) -- not
     simply the largest plane (a floor can be larger than a table top, and the top of a large box
     near the camera can hold as many points as a half-hidden table), nor the lowest (LM-O's
     objects stand on a board 13 mm above the table beside it). When nothing in view touches a
@@ -234,10 +236,13 @@ def estimate_table(
     if not candidates:
         raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
     candidates = distinct_surfaces(candidates)
-    votes = resting_votes(P, candidates)
+    # a table is a large surface: planes of under a quarter of the largest one's inliers are an
+    # object's top or face (the stacked scenes' boxes, with objects lying on them)
+    large = [c for c in candidates if c[1] >= LARGE_SHARE * max(c[1] for c in candidates)]
+    votes = resting_votes(P, large)
     if votes.max() > 0:
         # the table is the surface the objects rest on: the plane most object pixels touch
-        _, _, n, d, inl, rms, _ = candidates[int(np.argmax(votes))]
+        _, _, n, d, inl, rms, _ = large[int(np.argmax(votes))]
     else:
         # no contact in view (a camera straight above sees only tops): the lowest surface things
         # stand on, among the planes with at least a quarter of the best support (a box top can
@@ -264,6 +269,7 @@ def estimate_table(
 
 UP_TOLERANCE_DEG = 20.0  # the table is looked for this close to the "up" that find_up found
 SAME_SURFACE = 0.5  # a plane with this share of its inliers beside a larger plane's is a piece of it
+LARGE_SHARE = 0.25  # a table has at least this share of the largest plane's inliers
 MIN_BLOB = 100  # pixels: smaller connected pieces of what stands on the planes are not objects
 SINK = 0.005  # m: a thing's lowest points this far below a plane (or 3 sigma of the noise) are in it
 
