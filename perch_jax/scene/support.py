@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 from scipy import ndimage
@@ -181,12 +182,11 @@ def estimate_table(
     inliers), less those that are pieces of a larger one's surface (:func:`distinct_surfaces`);
     of those with at least ``LARGE_SHARE`` of the largest one's inliers (a smaller plane is an
     object's top or face), the table is the one the things standing on them rest on
-    (:func:`resting_votes`) -- not
-    simply the largest plane (a floor can be larger than a table top, and the top of a large box
-    near the camera can hold as many points as a half-hidden table), nor the lowest (LM-O's
-    objects stand on a board 13 mm above the table beside it). When nothing in view touches a
-    plane (a camera straight above), the lowest of those with points standing on them (1-30 cm
-    above, over the plane's surface).
+    (:func:`resting_votes`) -- not simply the largest plane (a floor can be larger than a table
+    top, and the top of a large box near the camera can hold as many points as a half-hidden
+    table), nor the lowest (LM-O's objects stand on a board 13 mm above the table beside it).
+    When nothing in view touches a plane (a camera straight above), the lowest of those with
+    points standing on them (1-30 cm above, over the plane's surface).
 
     With no ``up_hint`` nothing is assumed of the camera's roll or elevation: "up" is first found
     as the normal of the plane things stand on (:func:`find_up`), then the table is looked for
@@ -232,24 +232,24 @@ def estimate_table(
         # pixels, the flying pixels of its edges, neither)
         rms = float(np.sqrt(np.mean((allp[inl.reshape(-1)] @ n + d) ** 2)))
         stand, _ = _standing(P, valid, inl, n, d, walls, lo=np.maximum(3 * depth_sigma(allp[:, 2]), max(0.01, 4 * rms)))
-        candidates.append((int(stand.sum()), int(inl.sum()), n, d, inl, rms, stand))
+        candidates.append(Candidate(int(stand.sum()), int(inl.sum()), n, d, inl, rms, stand))
     if not candidates:
         raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
     candidates = distinct_surfaces(candidates)
     # a table is a large surface: planes of under a quarter of the largest one's inliers are an
     # object's top or face (the stacked scenes' boxes, with objects lying on them)
-    large = [c for c in candidates if c[1] >= LARGE_SHARE * max(c[1] for c in candidates)]
+    large = [c for c in candidates if c.count >= LARGE_SHARE * max(c.count for c in candidates)]
     votes = resting_votes(P, large)
     if votes.max() > 0:
         # the table is the surface the objects rest on: the plane most object pixels touch
-        _, _, n, d, inl, rms, _ = large[int(np.argmax(votes))]
+        best = large[int(np.argmax(votes))]
     else:
         # no contact in view (a camera straight above sees only tops): the lowest surface things
         # stand on, among the planes with at least a quarter of the best support (a box top can
         # rival a half-hidden table; a floor has nothing standing on it in view)
-        top = max(c[0] for c in candidates)
-        supported = [c for c in candidates if c[0] >= 0.25 * top]
-        _, _, n, d, inl, rms, _ = max(supported, key=lambda c: c[3])
+        top = max(c.support for c in candidates)
+        best = max((c for c in candidates if c.support >= 0.25 * top), key=lambda c: c.offset)
+    n, d, inl, rms = best.normal, best.offset, best.inliers, best.rms
     q = allp[inl.reshape(-1)]
     # Table frame: z = n; x = camera x projected on the plane; origin below the inliers' centroid.
     x, y = _plane_axes(n)
@@ -268,10 +268,25 @@ def estimate_table(
 
 
 UP_TOLERANCE_DEG = 20.0  # the table is looked for this close to the "up" that find_up found
+CONTACT_HEIGHT = 0.015  # points this close above a support plane touch it (m)
+WALL_AREA = 0.2  # m^2: a flat patch this large is no object's side (a YCB pitcher's is ~0.05)
 SAME_SURFACE = 0.5  # a plane with this share of its inliers beside a larger plane's is a piece of it
 LARGE_SHARE = 0.25  # a table has at least this share of the largest plane's inliers
 MIN_BLOB = 100  # pixels: smaller connected pieces of what stands on the planes are not objects
 SINK = 0.005  # m: a thing's lowest points this far below a plane (or 3 sigma of the noise) are in it
+
+
+class Candidate(NamedTuple):
+    """An up-facing plane found in the frame: what stands on it (count), its inliers (count),
+    n . p + d = 0, its (H, W) inlier mask, RMS residual and (H, W) mask of what stands on it."""
+
+    support: int
+    count: int
+    normal: np.ndarray
+    offset: float
+    inliers: np.ndarray
+    rms: float
+    standing: np.ndarray
 
 
 def distinct_surfaces(candidates: list) -> list:
@@ -282,15 +297,13 @@ def distinct_surfaces(candidates: list) -> list:
     far rim, its noisy fringe) fits a second plane a few degrees and centimetres off, whose
     inliers lie among the first's (YCB-V scene 1: 82 % within 2 pixels of them). Such a plane
     is dropped: a plane of its own, like a board on the table or a box top, lies beside the
-    larger plane's pixels only along its edge. ``candidates`` are tuples whose items 1 and 4 are
-    the inlier count and the (H, W) inlier mask.
+    larger plane's pixels only along its edge.
     """
-    kept = []
-    for c in sorted(candidates, key=lambda c: -c[1]):
-        inl = c[4]
-        if any((inl & ndimage.binary_dilation(k[4], iterations=2)).sum() >= SAME_SURFACE * inl.sum() for k in kept):
-            continue
-        kept.append(c)
+    kept: list[Candidate] = []
+    for c in sorted(candidates, key=lambda c: -c.count):
+        beside = (c.inliers & ndimage.binary_dilation(k.inliers, iterations=2) for k in kept)
+        if not any(b.sum() >= SAME_SURFACE * c.inliers.sum() for b in beside):
+            kept.append(c)
     return kept
 
 
@@ -304,21 +317,20 @@ def resting_votes(P: np.ndarray, candidates: list) -> np.ndarray:
     sink into by more than max(SINK, 3 sigma of the depth noise at the piece) (a plane tilted
     through the objects is not under them), if it reaches down to within max(CONTACT_HEIGHT,
     3 sigma) of it (the contact band left after the planes' dilated inliers: 10-13 mm on the
-    real frames). A piece whose lowest visible
-    point is higher above every plane (a camera straight above sees only tops) votes for none.
-    Objects on a board on a table rest on the board (LM-O), things on a box top on the box, the
-    box and what stands beside it on the table. ``P`` is (H, W, 3) camera-frame points;
-    ``candidates`` are tuples (support, inliers, n, d, inlier mask, rms, standing mask).
+    real frames). A piece whose lowest visible point is higher above every plane (a camera
+    straight above sees only tops) votes for none. Objects on a board on a table rest on the
+    board (LM-O), things on a box top on the box, the box and what stands beside it on the
+    table. ``P`` is (H, W, 3) camera-frame points.
     """
     planes = np.zeros(P.shape[:2], bool)
     things = np.zeros(P.shape[:2], bool)
     for c in candidates:
-        planes |= ndimage.binary_dilation(c[4], iterations=2)
-        things |= c[6]
+        planes |= ndimage.binary_dilation(c.inliers, iterations=2)
+        things |= c.standing
     things &= ~planes
-    lab, k = ndimage.label(things)
-    N = np.stack([c[2] for c in candidates])
-    D = np.array([c[3] for c in candidates])
+    lab, _ = ndimage.label(things)
+    N = np.stack([c.normal for c in candidates])
+    D = np.array([c.offset for c in candidates])
     votes = np.zeros(len(candidates))
     for b, sl in enumerate(ndimage.find_objects(lab), start=1):
         if sl is None:
@@ -329,16 +341,12 @@ def resting_votes(P: np.ndarray, candidates: list) -> np.ndarray:
         pts = P[sl][piece]
         gaps = np.percentile(pts @ N.T + D, 2, axis=0)
         sigma3 = 3 * float(depth_sigma(np.median(pts[:, 2])))
-        over = np.array([c[6][sl][piece].mean() >= 0.5 for c in candidates])  # over the plane's surface
+        over = np.array([c.standing[sl][piece].mean() >= 0.5 for c in candidates])  # over the plane's surface
         gaps = np.where(over & (gaps >= -max(sigma3, SINK)), gaps, np.inf)  # a plane it sinks into is not under it
         j = int(np.argmin(gaps))
         if gaps[j] <= max(CONTACT_HEIGHT, sigma3):
             votes[j] += len(pts)
     return votes
-
-
-CONTACT_HEIGHT = 0.015  # points this close above a support plane touch it (m)
-WALL_AREA = 0.2  # m^2: a flat patch this large is no object's side (a YCB pitcher's is ~0.05)
 
 
 def _plane_axes(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
