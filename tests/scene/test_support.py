@@ -131,7 +131,8 @@ def test_real_frames_support_is_what_the_annotated_objects_stand_on(dataset, sce
     median |height| of their lowest points above it is at most 6 mm (measured 4.5 mm on LM-O, whose
     objects stand on a board 13 mm above the table beside it, and 0.7 mm on YCB-V scene 1, whose
     table splits into a core and a tilted rim; the lowest supported plane gave 11 and 9.6 mm).
-    YCB-V scene 2 is left out: its annotated objects sink 6-13 mm into every plane in view."""
+    YCB-V scene 2 is left out: its annotated objects sink 6-13 mm into the plane found (the same
+    plane with either rule), and further into the others."""
     if not (REAL / dataset).is_dir():
         pytest.skip(f"{REAL / dataset} absent")
     from perch_jax.data.bop import BopDataset
