@@ -232,7 +232,7 @@ def estimate_table(
         # pixels, the flying pixels of its edges, neither)
         rms = float(np.sqrt(np.mean((allp[inl.reshape(-1)] @ n + d) ** 2)))
         stand, _ = _standing(P, valid, inl, n, d, walls, lo=np.maximum(3 * depth_sigma(allp[:, 2]), max(0.01, 4 * rms)))
-        candidates.append(Candidate(int(stand.sum()), int(inl.sum()), n, d, inl, rms, stand))
+        candidates.append(Candidate(n, d, inl, rms, stand))
     if not candidates:
         raise InputError("depth", f"no support plane found within {max_tilt_deg} degrees of the expected up direction")
     candidates = distinct_surfaces(candidates)
@@ -277,16 +277,22 @@ SINK = 0.005  # m: a thing's lowest points this far below a plane (or 3 sigma of
 
 
 class Candidate(NamedTuple):
-    """An up-facing plane found in the frame: what stands on it (count), its inliers (count),
-    n . p + d = 0, its (H, W) inlier mask, RMS residual and (H, W) mask of what stands on it."""
+    """An up-facing plane found in the frame: n . p + d = 0, its (H, W) inlier mask, RMS
+    residual and (H, W) mask of what stands on it."""
 
-    support: int
-    count: int
     normal: np.ndarray
     offset: float
     inliers: np.ndarray
     rms: float
     standing: np.ndarray
+
+    @property
+    def count(self) -> int:  # its inliers
+        return int(self.inliers.sum())
+
+    @property
+    def support(self) -> int:  # what stands on it
+        return int(self.standing.sum())
 
 
 def distinct_surfaces(candidates: list) -> list:
