@@ -238,7 +238,8 @@ def estimate_table(
     candidates = distinct_surfaces(candidates)
     # a table is a large surface: planes of under a quarter of the largest one's inliers are an
     # object's top or face (the stacked scenes' boxes, with objects lying on them)
-    large = [c for c in candidates if c.count >= LARGE_SHARE * max(c.count for c in candidates)]
+    biggest = max(c.count for c in candidates)
+    large = [c for c in candidates if c.count >= LARGE_SHARE * biggest]
     votes = resting_votes(P, large)
     if votes.max() > 0:
         # the table is the surface the objects rest on: the plane most object pixels touch
