@@ -47,7 +47,9 @@ def add_search_options(x) -> None:
     """The estimator's options, shared by ``estimate`` and ``submit``."""
     x.add_argument("--clutter", type=float, help="C-PERCH clutter penalty alpha (implies --method cperch for perch)")
     x.add_argument("--w", type=float, default=None, help="suboptimality bound of the first search (default 10, every method)")
-    x.add_argument("--time-limit", type=float, default=30.0, help="seconds (default 30)")
+    x.add_argument(
+        "--time-limit", type=float, default=30.0, help="seconds (default 30): the search stops at it; a long set-up can outlast it"
+    )
     x.add_argument(
         "--max-expansions", type=int, help="a budget of search expansions: reproducible on any machine when the time limit is not reached"
     )

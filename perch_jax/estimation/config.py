@@ -110,9 +110,12 @@ class EstimatorConfig:
     grid_step: x-y discretisation (m); yaw_step_deg: yaw
     discretisation; delta: outlier threshold (m); alpha: C-PERCH clutter penalty; alpha_sweep:
     alphas for pose uncertainty (C-PERCH); normalize: Sec. 4.5.3 costs; icp: refine placements;
-    time_limit: seconds for everything, set-up included (the best scene found so far is
-    returned); above SHORT_TIME_LIMIT a model's polish that would end past SETUP_SHARE of it
-    is skipped (``setup_deadline``; stats ``unpolished``, empty when every model was polished);
+    time_limit: seconds from the estimate's start: the search stops at it, returning the best
+    scene so far (or one completed depth first); above SHORT_TIME_LIMIT a model's polish that
+    would end past SETUP_SHARE of it is skipped (``setup_deadline``; stats ``unpolished``). The
+    rest of the set-up is not cut to fit, so a long set-up returns late: the 8-object LM-O frame
+    took 21-23 s at a 10-s limit (warm, a 2-core box), and cutting its planar ICP to fit lost
+    every one of its objects (BENCHMARKS.md "The time limit and the set-up");
     max_expansions: a budget of expansions over all searches (each may overshoot it by
     one round of its queues: 2 for C-PERCH), which makes a run
     reproducible on any machine when the time limit is not reached; anytime: keep searching
