@@ -93,7 +93,7 @@ class Device:
 
     Args:
       max_wait: seconds a caller waits for the calls of other active search threads (0: never).
-      max_rows: most candidates in one device call.
+      max_rows: most candidates in one device call (at least 1).
       active_window: a thread that called within this many seconds is waited for.
       on_call: called after every device call with (candidates, chunks, distinct threads).
       on_request: called with the candidates of every scoring call (Device.counts) a search makes.
@@ -109,6 +109,8 @@ class Device:
         on_request=None,
         max_pending: int | None = None,
     ):
+        if int(max_rows) < 1:
+            raise ValueError(f"max_rows: must be at least 1, got {max_rows}")
         self.max_wait, self.max_rows, self.active_window = float(max_wait), int(max_rows), float(active_window)
         self.max_pending = max_pending
         self.on_call, self.on_request = on_call, on_request

@@ -121,6 +121,28 @@ def test_concurrent_searches_share_device_calls_and_get_their_own_counts(searche
     assert len(dev._models) == len(demo_models)
 
 
+def test_device_calls_hold_at_most_max_rows_with_the_same_counts(searches, demo_models):
+    """A device of max_rows 512 cuts a 1,200-candidate call into device calls of at most 512 rows;
+    the default (2,048) joins them into one; the counts are the same."""
+    s = searches[0]
+    poses = np.concatenate([s["bottle"]] * 4)
+    got = {}
+    for rows in (R.MAX_BATCH, 4 * R.MAX_BATCH):
+        dev = Device(max_wait=0.0, max_rows=rows)
+        scorer = Scorer(device=dev)
+        for m in demo_models.values():
+            scorer.add_model(m)
+        h = scorer.add_scene(s["observation"])
+        cid = scorer.add_candidates(h, "bottle", poses)
+        got[rows] = (scorer.score_candidates(cid, s["parent"], clutter=True).counts, {sh[0][0] for sh in dev._shapes})
+    assert max(got[R.MAX_BATCH][1]) <= R.MAX_BATCH
+    assert max(got[4 * R.MAX_BATCH][1]) > R.MAX_BATCH  # 1,200 candidates joined into one call
+    for k in got[R.MAX_BATCH][0]:
+        assert np.array_equal(got[R.MAX_BATCH][0][k], got[4 * R.MAX_BATCH][0][k]), k
+    with pytest.raises(ValueError, match="max_rows"):
+        Device(max_rows=0)
+
+
 def test_an_error_in_a_shared_device_call_reaches_its_callers(searches, demo_models):
     dev = Device(max_wait=0.0)
     scorer = Scorer(device=dev)
