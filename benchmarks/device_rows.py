@@ -1,5 +1,5 @@
-"""The cost kernel (cost.edge_counts) over B candidates: one device call of B rows against B / 512
-calls of --cut rows (512), on the default backend: what perch_jax.scoring.device.Device's
+"""The cost kernel (cost.edge_counts) over B candidates: one device call of B rows against calls of
+--cut rows (512) each, on the default backend: what perch_jax.scoring.device.Device's
 ``max_rows`` (2,048) trades on this machine.
 
     python benchmarks/device_rows.py [--rows 1024,2048] [--cut 512] [--repeats 5]
