@@ -31,6 +31,16 @@ def inputs(rng, B, roi):
     return rows + (jnp.zeros(B, jnp.int32), jnp.zeros(B, jnp.int32))
 
 
+def best(f, repeats: int) -> float:
+    """The least of ``repeats`` wall times of f() (s)."""
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t)
+    return min(ts)
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--rows", default="1024,2048")
@@ -61,16 +71,8 @@ def main():
             split = np.concatenate([np.asarray(run(*q)) for q in parts])
             assert np.array_equal(np.asarray(whole), split)
 
-            def best(f):
-                ts = []
-                for _ in range(a.repeats):
-                    t = time.perf_counter()
-                    f()
-                    ts.append(time.perf_counter() - t)
-                return min(ts)
-
-            one = best(lambda x=x: run(*x))
-            cut = best(lambda parts=parts: [run(*q) for q in parts])
+            one = best(lambda x=x: run(*x), a.repeats)
+            cut = best(lambda parts=parts: [run(*q) for q in parts], a.repeats)
             print(f"| {B} | {roi[0]}x{roi[1]} | {radius} | {first:.2f} | {one * 1e3:.0f} | {cut * 1e3:.0f} | {cut / one:.2f} |", flush=True)
 
 
