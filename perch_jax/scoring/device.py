@@ -109,9 +109,9 @@ class Device:
         on_request=None,
         max_pending: int | None = None,
     ):
-        if int(max_rows) < 1:
-            raise ValueError(f"max_rows: must be at least 1, got {max_rows}")
         self.max_wait, self.max_rows, self.active_window = float(max_wait), int(max_rows), float(active_window)
+        if self.max_rows < 1:
+            raise ValueError(f"max_rows: must be at least 1, got {max_rows}")
         self.max_pending = max_pending
         self.on_call, self.on_request = on_call, on_request
         self._models: dict[str, dict] = {}
