@@ -498,6 +498,26 @@ def test_h_overlap_is_the_share_of_observed_points_left(tree0):
         n_o = int(t.scorer.score(ScoreRequest(t.scene, name, pose[None], clutter=True)).counts["n_o"][0])
         assert n_o > 0
         assert heuristics.h_overlap(t, child) == pytest.approx(1 - n_o / t.n_obs)
+    # two objects deep: the second's n_o is scored given the first (its parent)
+    first = next(succ.states[j] for j in np.argsort(succ.costs, kind="stable") if t.gid_of[succ.states[j].gids[-1]][1] >= 0)
+    name1, _ = t.gid_of[first.gids[-1]]
+    pose1 = t.placement((), first.gids[-1])[1]
+    n_o1 = int(t.scorer.score(ScoreRequest(t.scene, name1, pose1[None], clutter=True)).counts["n_o"][0])
+    succ2 = t.successors(first)
+    checked = 0
+    for j in np.argsort(succ2.costs, kind="stable"):
+        child = succ2.states[j]
+        name, i = t.gid_of[child.gids[-1]]
+        if i < 0:
+            continue
+        pose = t.placement(first.key, child.gids[-1])[1]
+        req = ScoreRequest(t.scene, name, pose[None], parent=t.placements(first), clutter=True)
+        n_o2 = int(t.scorer.score(req).counts["n_o"][0])
+        assert heuristics.h_overlap(t, child) == pytest.approx(1 - (n_o1 + n_o2) / t.n_obs)
+        checked += 1
+        if checked == 3:
+            break
+    assert checked == 3
 
 
 def test_detection_heuristics_point_at_their_model_near_the_detection(scene, tree0):
