@@ -10,7 +10,7 @@ import numpy as np
 
 from perch_jax.errors import InputError
 
-SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering
+SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering; no polish deadline
 SETUP_SHARE = 0.6  # of the time limit: a model's polish that would end past it is skipped (hypotheses.py)
 METHODS = ("perch", "cperch", "d2p", "greedy", "bficp", "ransac-tree", "ransac-greedy")
 EDGE_SEARCHES = ("mha", "aee", "lazy-wa")  # ransac-tree's episode searches (edge_search)
@@ -141,11 +141,12 @@ class EstimatorConfig:
     the cheapest alone, and as many best-fitting on their unhidden part; with keep_planar each
     survivor the 6-DoF ICP moved brings its planar pose too); None keeps all.
     pre_render_keep: per model, how many planar-refined hypotheses go on to the 6-DoF ICP and
-    rendering (those with the most ICP correspondences, per resting pose by share); None: all.
-    It halves set-up (real frames, warm: YCB-V 2 15.7 -> 8.4 s, LM-O 17.9 -> 9.9 s at 1200) but
-    correspondence counts rank small objects in clutter badly (LM-O's cat: its right
-    hypotheses lost). "auto" (default): 4 x root_keep when the time limit is 10 s or less
-    (measured there: the same objects found, set-up halved), else all (BENCHMARKS.md).
+    rendering (those with the most ICP correspondences, per resting pose by share); None
+    (default): all. Correspondence counts rank small objects in clutter badly (LM-O's cat: its right
+    hypotheses lost). "auto": 4 x root_keep when the time limit is 10 s or less, else all; it
+    was the default until it was measured again on 2026-12-24 at 10 s, warm: without it the
+    real frames gave 11 of 14 against 9 (LM-O's can and eggbox), the 30 side views 0.889
+    against 0.870, the 30 top-down views 0.923 against 0.915 (BENCHMARKS.md "No pre-render cut at 10 s").
     scoring_width: the width of the image hypotheses are generated and culled at;
     search_width: the width the search scores at (the root cull's survivors are rendered again
     there); None: scoring_width; "auto" (default): doubled from scoring_width (up to 640) until
@@ -249,7 +250,7 @@ class EstimatorConfig:
     max_lift: float = 0.02
     max_tilt_deg: float = 10.0
     root_keep: int | None = 300
-    pre_render_keep: int | str | None = "auto"
+    pre_render_keep: int | str | None = None
     search_width: int | str | None = "auto"
     cull_width: int | str | None = "auto"
     stack_on_tops: bool = True

@@ -292,8 +292,8 @@ def _nearest(cand, model, gt_pose, diameter):
 def test_pre_render_keep_caps_each_model_before_rendering(scene):
     """``pre_render_keep`` caps what reaches the 6-DoF ICP and the renderer (per resting pose by
     share, so at most the cap plus one per resting pose, and as many planar poses beside those
-    the 6-DoF ICP moved: ``keep_planar``, the default); "auto" cuts only for short time limits;
-    a bad value names the field."""
+    the 6-DoF ICP moved: ``keep_planar``, the default); "auto" cuts only for short time limits
+    and the default (None) never; a bad value names the field."""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.problem import set_up
 
@@ -307,11 +307,13 @@ def test_pre_render_keep_caps_each_model_before_rendering(scene):
     for bad in (0, "some", True):
         with pytest.raises(InputError, match="pre_render_keep"):
             set_up(ds.observation(1, 0), objs, EstimatorConfig(pre_render_keep=bad))
-    # "auto" (the default): 4 x root_keep at a time limit of 10 s or less, else no cut
-    assert EstimatorConfig(time_limit=10).pre_render_budget == 4 * EstimatorConfig().root_keep
-    assert EstimatorConfig(time_limit=30).pre_render_budget is None
-    assert EstimatorConfig(time_limit=None).pre_render_budget is None
-    assert EstimatorConfig(time_limit=5, root_keep=None).pre_render_budget is None
+    # the default: no cut; "auto": 4 x root_keep at a time limit of 10 s or less, else no cut
+    assert EstimatorConfig(time_limit=10).pre_render_budget is None
+    auto = dict(pre_render_keep="auto")
+    assert EstimatorConfig(time_limit=10, **auto).pre_render_budget == 4 * EstimatorConfig().root_keep
+    assert EstimatorConfig(time_limit=30, **auto).pre_render_budget is None
+    assert EstimatorConfig(time_limit=None, **auto).pre_render_budget is None
+    assert EstimatorConfig(time_limit=5, root_keep=None, **auto).pre_render_budget is None
     assert EstimatorConfig(time_limit=60, pre_render_keep=70).pre_render_budget == 70
 
 
@@ -851,7 +853,7 @@ def test_the_polish_is_skipped_for_time_and_said(scene):
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts]
     names = sorted({m.name for m in objs})
-    kw = dict(pre_render_keep=None, stack_on_tops=False)  # "auto" would cut for a short limit
+    kw = dict(stack_on_tops=False)
     cfg = EstimatorConfig(time_limit=60.0, **kw)
     rushed = build(prepare(ds.observation(1, 0), objs, cfg), cfg, setup_end=time.perf_counter())
     assert sorted(rushed.hyp.unpolished) == names
