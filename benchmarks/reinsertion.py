@@ -32,23 +32,36 @@ a = p.parse_args()
 sub, scene, B = a.dataset, a.scene, a.budget
 ds = BopDataset(pathlib.Path(a.real) / sub)
 i = ds.image_ids(scene)[0]
-ids = [g.obj_id for g in ds.ground_truth(scene, i)]
+gts = ds.ground_truth(scene, i)
+gt = {g.obj_id: g for g in gts}
+ids = [g.obj_id for g in gts]  # a repeated id: replicates
+models = {o: ds.load_model(o) for o in gt}
 cfg = EstimatorConfig(time_limit=None, max_expansions=B)
-tree = SceneTree(set_up(ds.observation(scene, i), [ds.load_model(o) for o in ids], cfg))
-res, runs = search(tree, cfg.alpha, None, B)
+tree = SceneTree(set_up(ds.observation(scene, i), [models[o] for o in ids], cfg))
+res, _ = search(tree, cfg.alpha, None, B)
 if res.goal is None:
     raise SystemExit(f"no complete scene in {B} expansions: nothing to re-insert into")
 gids = list(res.goal.gids)
 print("first answer", round(res.cost, 4), gids, [tree.gid_of[g] for g in gids])
 
 
+children: dict = {}  # state key -> {gid: (grid cost, lazy, child)}: each state expanded once
+
+
+def children_of(s):
+    if s.key not in children:
+        succ = tree.successors(s)
+        children[s.key] = {ch.gids[-1]: (c, lz, ch) for ch, c, lz in zip(succ.states, succ.costs, succ.lazy)}
+    return children[s.key]
+
+
 def edge(s, g):
-    """cost of adding gid g to state s (None if pruned)."""
-    succ = tree.successors(s)
-    for j, ch in enumerate(succ.states):
-        if ch.gids[-1] == g:
-            return tree.evaluate(s, ch) if succ.lazy[j] else succ.costs[j]
-    return None
+    """cost of adding gid g to state s (None if pruned); lazy edges evaluated (memoised by the tree)."""
+    got = children_of(s).get(g)
+    if got is None:
+        return None
+    c, lz, ch = got
+    return tree.evaluate(s, ch) if lz else c
 
 
 def path_cost(seq):
@@ -68,23 +81,18 @@ for j in range(len(gids)):
     name = tree.gid_of[gids[j]][0]
     rest = gids[:j] + gids[j + 1 :]
     for place in range(len(rest) + 1):
-        s = State(tuple(rest[:place]))
-        succ = tree.successors(s)
-        cand = [(succ.costs[k], k) for k, ch in enumerate(succ.states) if tree.gid_of[ch.gids[-1]][0] == name]
-        cand.sort()
-        for _, k in cand[:3]:
-            g = succ.states[k].gids[-1]
+        kids = children_of(State(tuple(rest[:place])))
+        for g in sorted((g for g in kids if tree.gid_of[g][0] == name), key=lambda g: kids[g][0])[:3]:
             seq = rest[:place] + [g] + rest[place:]
             c = path_cost(seq)
             if c < best - 1e-9:
                 best, best_seq = c, seq
                 print(f"  better {c:.4f} moving {name} to place {place} [{time.perf_counter() - t0:.1f} s]", flush=True)
 print("after re-insertion", round(best, 4), [tree.gid_of[g] for g in best_seq], f"{time.perf_counter() - t0:.1f} s")
-gt = {g.obj_id: g for g in ds.ground_truth(scene, i)}
-names = {ds.load_model(o).name: o for o in ids}
+names = {m.name: o for o, m in models.items()}
 for label, seq in (("first", gids), ("re-inserted", best_seq)):
     out = []
     for o in objects_of(tree, seq):
         oid = names[o.model]
-        out.append(f"{oid}:{M.adds(model_points(ds.load_model(oid)), o.pose, gt[oid].pose) / ds.model_info(oid).diameter:.3f}")
+        out.append(f"{oid}:{M.adds(model_points(models[oid]), o.pose, gt[oid].pose) / ds.model_info(oid).diameter:.3f}")
     print(label, " ".join(out))

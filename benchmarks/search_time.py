@@ -8,8 +8,9 @@ Each frame of the real frames (``--real``, BOP layout; LM-O and YCB-Video) is es
 ``--repeats`` times in one process with the default method, no time limit and
 ``max_expansions`` set. The first run compiles; the search time reported is the best of the
 others (seconds of the whole estimate minus its set-up: the searches at ``cfg.alpha`` and the
-results' scoring). Also printed: cost, expansions, successors generated and a digest of the
-poses, which must be the same for the two checkouts when their searches are meant to be the same.
+results' scoring). Also printed, of the last run: cost, expansions, successors generated and a
+digest of the poses, which must be the same for the two checkouts when their searches are meant
+to be the same.
 """
 
 from __future__ import annotations
@@ -47,21 +48,20 @@ def main() -> int:
             for i in ds.image_ids(s):
                 ids = [g.obj_id for g in ds.ground_truth(s, i)]
                 cfg = EstimatorConfig(time_limit=None, max_expansions=a.expansions)
-                times, row = [], None
+                times = []
                 for _ in range(a.repeats):
                     res, ests, _ = estimate_image(ds, s, i, ids, cfg)
-                    st = res.stats
-                    times.append(st["seconds"] - st["setup_seconds"])
-                    poses = np.round(np.stack([e.pose for e in ests]), 4) if ests else np.zeros(0)
-                    row = {
-                        "frame": f"{sub.name} {s}/{i}",
-                        "cost": round(res.cost, 6),
-                        "expanded": st["expanded"],
-                        "generated": st["generated"],
-                        "poses_md5": hashlib.md5(poses.tobytes()).hexdigest()[:12],
-                    }
-                row["search_s_best"] = round(min(times[1:]), 3)
-                row["search_s_all"] = [round(t, 3) for t in times]
+                    times.append(res.stats["seconds"] - res.stats["setup_seconds"])
+                poses = np.round(np.stack([e.pose for e in ests]), 4) if ests else np.zeros(0)  # the last run's
+                row = {
+                    "frame": f"{sub.name} {s}/{i}",
+                    "cost": round(res.cost, 6),
+                    "expanded": res.stats["expanded"],
+                    "generated": res.stats["generated"],
+                    "poses_md5": hashlib.md5(poses.tobytes()).hexdigest()[:12],
+                    "search_s_best": round(min(times[1:]), 3),
+                    "search_s_all": [round(t, 3) for t in times],
+                }
                 out.append(row)
                 print(json.dumps(row), flush=True)
     if a.json:
