@@ -135,6 +135,7 @@ class EstimatorOptions(BaseModel):
     time_limit: float | None = None
     max_expansions: int | None = None
     anytime: bool | None = None
+    reorder: bool | None = None
     scoring_width: int | None = None
     occlusion_tolerance: float | None = None
     min_visible: float | None = None

@@ -83,6 +83,10 @@ def add_search_options(x) -> None:
         "--collisions", action="store_true",
         help="ransac-tree: prune placements whose solid reaches into a placed object's, as C-PERCH does (off by default; see BENCHMARKS.md)",
     )  # fmt: skip
+    x.add_argument(
+        "--no-reorder", action="store_true",
+        help="grid methods: no re-ordering moves (by default a depth-first scene, then each cheaper one, is improved by moving one object at a time in the order; README)",
+    )  # fmt: skip
 
 
 def config_of(args):
@@ -94,7 +98,7 @@ def config_of(args):
         method=args.method, w=args.w, time_limit=args.time_limit, max_expansions=args.max_expansions, alpha=args.clutter if args.clutter is not None else 0.5,
         detections=detections, grid_step=args.grid_step, yaw_step_deg=args.yaw_step, ransac_batch=args.ransac_batch, seed=args.seed,
         edge_search=args.edge_search, search_variant=args.search_variant, geometric_poses=args.geometric_poses, geometric_edge_support=args.geometric_edge_support,
-        grid_candidates=args.grid_candidates, ransac_collisions=args.collisions,
+        grid_candidates=args.grid_candidates, ransac_collisions=args.collisions, reorder=not args.no_reorder,
     )  # fmt: skip
     if args.clutter is not None and args.method == "perch":
         cfg.method = "cperch"

@@ -11,6 +11,7 @@ import numpy as np
 from perch_jax.errors import InputError
 
 SHORT_TIME_LIMIT = 10.0  # seconds: at or below it, pre_render_keep='auto' cuts before rendering; no polish deadline
+REORDER_SHARE = 0.5  # of the search's time left: the most one re-ordering step may take (estimator.search)
 SETUP_SHARE = 0.6  # of the time limit: a model's polish that would end past it is skipped (hypotheses.py)
 METHODS = ("perch", "cperch", "d2p", "greedy", "bficp", "ransac-tree", "ransac-greedy")
 EDGE_SEARCHES = ("mha", "aee", "lazy-wa")  # ransac-tree's episode searches (edge_search)
@@ -116,10 +117,11 @@ class EstimatorConfig:
     rest of the set-up is not cut to fit, so a long set-up returns late: the 8-object LM-O frame
     took 21-23 s at a 10-s limit (warm, a 2-core box), and cutting its planar ICP to fit lost
     every one of its objects (BENCHMARKS.md "The time limit and the set-up");
-    max_expansions: a budget of expansions over all searches (each may overshoot it by
-    one round of its queues: 2 for C-PERCH), which makes a run
-    reproducible on any machine when the time limit is not reached; anytime: keep searching
-    with w falling towards 1 after a solution, while time and expansions are left; clutter: for
+    max_expansions: a budget of expansions over all searches (each may overshoot it by one round
+    of its queues: 2 for C-PERCH), which makes a run reproducible on any machine when the time
+    limit is not reached; anytime: keep searching with w falling towards 1 after a solution, while
+    time and expansions are left; reorder: re-ordering moves (estimation.reorder) from each
+    cheaper scene a search finds, for at most REORDER_SHARE of the search's time left; clutter: for
     "d2p", search in C-PERCH mode; max_edge_cost: successors dearer than this (at their grid pose,
     before refinement) are dropped; null_cost: the cost of declaring an object not found (with
     normalised costs, 1.0 is the cost of an object placed where nothing was observed);
@@ -135,18 +137,16 @@ class EstimatorConfig:
     keep_planar: a survivor of the root cull the 6-DoF ICP moved keeps its planar pose beside it;
     None (auto): on for the grid methods, off for RANSAC-Tree's grid candidates (keeps_planar).
     C-PERCH, 30 s, one run each: 30 side views 0.870 against 0.852 without, 30 top-down views
-    0.923 against 0.906; real frames 11 of 14 both ways in two pairs (BENCHMARKS.md "keep_planar
-    on by default").
+    0.923 against 0.906; real frames 11 of 14 both ways, two pairs (BENCHMARKS.md "keep_planar on by default").
     root_keep: per model, how many hypotheses survive the root score (hypotheses.best_at_root:
     the cheapest alone, and as many best-fitting on their unhidden part; with keep_planar each
     survivor the 6-DoF ICP moved brings its planar pose too); None keeps all.
     pre_render_keep: per model, how many planar-refined hypotheses go on to the 6-DoF ICP and
     rendering (those with the most ICP correspondences, per resting pose by share); None
-    (default): all. Correspondence counts rank small objects in clutter badly (LM-O's cat: its right
-    hypotheses lost). "auto": 4 x root_keep when the time limit is 10 s or less, else all; it
-    was the default until it was measured again on 2026-12-24 at 10 s, warm: without it the
-    real frames gave 11 of 14 against 9 (LM-O's can and eggbox), the 30 side views 0.889
-    against 0.870, the 30 top-down views 0.923 against 0.915 (BENCHMARKS.md "No pre-render cut at 10 s").
+    (default): all. Correspondence counts rank small objects in clutter badly (LM-O's cat).
+    "auto": 4 x root_keep at time limits of 10 s or less, else all; the default until 2026-12-24:
+    at 10 s, warm, without it the real frames gave 11 of 14 against 9, the 30 side views 0.889
+    against 0.870, the 30 top-down views 0.923 against 0.915 (BENCHMARKS.md "No pre-render cut").
     scoring_width: the width of the image hypotheses are generated and culled at;
     search_width: the width the search scores at (the root cull's survivors are rendered again
     there); None: scoring_width; "auto" (default): doubled from scoring_width (up to 640) until
@@ -160,17 +160,17 @@ class EstimatorConfig:
     collision_tolerance: how deep (m) one placed object's solid may reach into another's
     (``solids``: interior points read in the other's signed-distance volume; annotated real
     scenes reach 2.7 mm, BENCHMARKS.md); deeper successors are pruned before they are scored.
-    stack_on_tops: also hypothesise objects resting on observed horizontal tops (another
-    object's lid or box top; they have places of their own in the grid budget and the root cull,
-    so the hypotheses on the table are those of a set-up without it). On by default since
-    2026-12-20: with w = 10 the real frames' YCB-V 2 potted meat can, resting on the sugar box,
-    is found (11 of 14 objects against 10); on 30 synthetic side views, where nothing is stacked,
-    it costs 2 of 109 objects (a large marker laid on an observed top is cheaper than its true
-    pose), on 10 top-down views nothing (BENCHMARKS.md).
-    max_hypotheses: the most grid hypotheses resting on the table that go on to ICP (per model
-    and resting pose, those whose footprint holds the most observed points); with
-    ``stack_on_tops`` those on observed tops have RAISED_SHARE (a quarter) of it besides. A cut from the time limit (2,000 per second)
-    was tried and taken out: on the real frames at 10 s it saved under 2 s and lost an object.
+    stack_on_tops: also hypothesise objects resting on observed horizontal tops (another object's
+    lid or box top; they have places of their own in the grid budget and the root cull, so the
+    hypotheses on the table are those of a set-up without it). On since 2026-12-20: with w = 10
+    the real frames' YCB-V 2 potted meat can, on the sugar box, is found (11 of 14 objects against
+    10); on 30 synthetic side views, where nothing is stacked, it costs 2 of 109 objects (a large
+    marker laid on an observed top is cheaper than its true pose), on 10 top-down views nothing
+    (BENCHMARKS.md).
+    max_hypotheses: the most grid hypotheses resting on the table that go on to ICP (per model and
+    resting pose, those whose footprint holds the most observed points); with ``stack_on_tops``
+    those on observed tops have RAISED_SHARE (a quarter) of it besides. A cut from the time limit
+    (2,000 per second) was taken out: at 10 s on the real frames it saved < 2 s, lost an object.
     polish: after the root cull, refine each survivor again by a wider 6-DoF ICP (25 iterations,
     3/4 of a grid and of a yaw step, twice max_tilt_deg) at the search's width, keeping whichever
     of its two poses costs less alone (hypotheses._polish); needs icp and a 6-DoF set-up.
@@ -234,6 +234,7 @@ class EstimatorConfig:
     time_limit: float | None = 30.0
     max_expansions: int | None = None
     anytime: bool = True
+    reorder: bool = True
     search_variant: str = "focal"
     scoring_width: int = 160
     occlusion_tolerance: float = 0.05
@@ -287,8 +288,8 @@ class EstimatorConfig:
             raise InputError("grid_step", f"must be between 2 mm and 20 cm (in metres), got {self.grid_step}")
         if not 1 <= self.yaw_step_deg <= 180:
             raise InputError("yaw_step_deg", f"must be between 1 and 180 degrees, got {self.yaw_step_deg}")
-        if self.alpha < 0:
-            raise InputError("alpha", "must be >= 0")
+        if not (self.alpha >= 0 and self.null_cost >= 0):  # edge costs are never negative (the searches, reorder.py)
+            raise InputError("alpha" if not self.alpha >= 0 else "null_cost", "must be >= 0")
         if self.time_limit is not None and self.time_limit <= 0:
             raise InputError("time_limit", "must be positive")
         p = self.pre_render_keep

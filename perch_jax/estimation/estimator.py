@@ -7,11 +7,15 @@
    (:mod:`~perch_jax.estimation.hypotheses`).
 2. The Monotone Scene Generation Tree (:mod:`~perch_jax.estimation.tree`), with lazy edges and
    memoised counts.
-3. Focal-MHA* (Improved MHA*, Alg. 8) with the zero anchor heuristic and the inadmissible
+3. With ``cfg.reorder``, a first answer: a scene completed depth first from the root
+   (:func:`dive`), improved by re-ordering moves over the tree's own paths
+   (:mod:`~perch_jax.estimation.reorder`, :func:`first_scene`).
+4. Focal-MHA* (Improved MHA*, Alg. 8) with the zero anchor heuristic and the inadmissible
    h_depth and h_overlap (Sec. 3.4.2), plus one heuristic per detection for D2P (Eq. 5.1), finds a
    goal (all K objects placed) whose cost is within w of the best explanation over the grid
-   hypotheses, or the best one found when the time limit is hit (if none, a scene completed
-   depth first from the root, :func:`dive`).
+   hypotheses, or the best one found when the time limit is hit, anytime (:func:`search`; each
+   cheaper goal again improved by re-ordering moves). The answer is the cheapest goal of all (if
+   the search found none and ``reorder`` is off, a scene completed depth first).
 
 C-PERCH's pose uncertainty (Eq. 4.7) comes from sweeping alpha: each distinct solution becomes a
 pose particle weighted by the prior mass of the alphas that produced it.
@@ -26,11 +30,11 @@ import time
 import numpy as np
 
 from perch_jax.errors import InputError
-from perch_jax.estimation import baselines, heuristics
-from perch_jax.estimation.config import RANSAC_METHODS, EstimatorConfig, ObjectEstimate, Result
+from perch_jax.estimation import baselines, heuristics, reorder
+from perch_jax.estimation.config import RANSAC_METHODS, REORDER_SHARE, EstimatorConfig, ObjectEstimate, Result
 from perch_jax.estimation.keys import key_of
 from perch_jax.estimation.problem import build, prepare
-from perch_jax.estimation.tree import SceneTree
+from perch_jax.estimation.tree import SceneTree, State
 from perch_jax.scene.observation import Observation
 from perch_jax.scoring.scorer import Placement
 from perch_jax.search import Limits, improved_mha_star
@@ -45,14 +49,19 @@ def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansio
     1 once under 1.05), reusing every memoised count and evaluated edge, and keeps the cheapest
     scene; it stops early only when a search at w = 1 is solved. With neither a time limit nor an
     expansion budget there is nothing to bound a search at w = 1, so it stops at the first
-    solution within ``cfg.w``. ``max_expansions`` (default
+    solution within ``cfg.w``. With ``cfg.reorder``, each search result cheaper than the ones
+    before is improved by re-ordering moves (:func:`reorder.improve`) for at most REORDER_SHARE
+    of the time left, and runs gets a {w, status "reorder", cost, expanded 0, seconds, moves,
+    paths, complete} entry after that search's. ``max_expansions`` (default
     ``cfg.max_expansions``) bounds the expansions of all the searches together. ``on_better(res,
     w)`` is called with every search result cheaper than the ones before (an anytime incumbent).
 
-    Returns (Result, runs): the best search result, its ``bound`` and ``lower_bound`` those of the
-    last search (the tree's edge costs only fall as edges are evaluated, so the last search's
-    lower bound is the one that holds over the tree as it stands); runs lists each search as
-    {w, status, cost, expanded, seconds}.
+    Returns (Result, runs): the best result, its ``bound`` and ``lower_bound`` those of the last
+    search, over the tree as that search saw it: each edge at its evaluated cost where it was
+    evaluated before that search ended (the first ``tree_evaluated`` entries of
+    ``tree.evaluated``, which only grows), else at its grid cost. Edges the moves evaluate after
+    it are not counted (an evaluation only lowers an edge's cost, so it can lower the optimum).
+    runs lists each search as {w, status, cost, expanded, seconds, tree_evaluated}.
     """
     tree.use_alpha(alpha)
     cfg = tree.cfg
@@ -67,11 +76,14 @@ def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansio
         res = improved_mha_star(tree, None, hs, w=w, variant=cfg.search_variant, limits=Limits(time=t, expansions=left))
         runs.append(
             {"w": w, "status": res.status, "cost": res.cost, "expanded": res.stats.expanded, "seconds": round(res.stats.seconds, 3)}
+            | {"tree_evaluated": len(tree.evaluated)}  # the lazy edges evaluated so far (its bound is over those)
         )
         if best is None or res.cost < best.cost:
             best = res
-            if on_better is not None and res.goal is not None:
-                on_better(res, w)
+            if cfg.reorder and res.goal is not None:
+                best = _reordered(tree, res, w, deadline, runs)
+            if on_better is not None and best.goal is not None:
+                on_better(best, w)
         if left is not None:
             left -= res.stats.expanded
         # no limit at all: nothing bounds a search at w = 1, so stop at the first solution within w
@@ -81,7 +93,7 @@ def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansio
             break
         w = 1 + (w - 1) / 2
         w = 1.0 if w < 1.05 else w
-    last = runs[-1]
+    last = [r for r in runs if r["status"] != "reorder"][-1]
     lb = res.lower_bound
     if best.goal is not None:
         bound = 1.0 if best.cost <= lb else (best.cost / lb if lb > 0 else math.inf)
@@ -89,6 +101,33 @@ def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansio
             bound = min(bound, w)
         best = dataclasses.replace(best, status=last["status"], bound=bound, lower_bound=lb)
     return best, runs
+
+
+def _reordered(tree: SceneTree, res, w: float, deadline: float | None, runs: list):
+    """``res`` with its goal replaced by the cheapest scene re-ordering moves reach from it
+    (:func:`reorder.improve`, until REORDER_SHARE of the time left is spent), and the step
+    appended to ``runs`` as {w (the search's), status "reorder", cost, expanded 0, seconds,
+    moves, paths, complete}. The scene is a goal of the same tree, so the search's bounds hold."""
+    now = time.perf_counter()
+    gids, cost, st = reorder.improve(tree, res.goal.gids, None if deadline is None else now + REORDER_SHARE * max(0.0, deadline - now))
+    runs.append({"w": w, "status": "reorder", "cost": cost, "expanded": 0} | st)
+    if cost >= res.cost:
+        return res
+    return dataclasses.replace(res, path=[State(tuple(gids[:k])) for k in range(len(gids) + 1)], cost=cost)
+
+
+def first_scene(tree: SceneTree, alpha: float, deadline: float | None = None):
+    """A first answer before the search: a scene completed depth first (:func:`dive`), then
+    re-ordering moves from it (:func:`reorder.improve`) for at most REORDER_SHARE of the time to
+    ``deadline``. Returns ((gids, cost), runs): runs as :func:`search` gives them, {w None, status
+    "dive" or "reorder", cost, expanded, seconds, ...}."""
+    t = time.perf_counter()
+    gids, cost = dive(tree, alpha, deadline)
+    runs = [{"w": None, "status": "dive", "cost": cost, "expanded": len(gids), "seconds": round(time.perf_counter() - t, 3)}]
+    now = time.perf_counter()
+    gids, cost, st = reorder.improve(tree, gids, None if deadline is None else now + REORDER_SHARE * max(0.0, deadline - now))
+    runs.append({"w": None, "status": "reorder", "cost": cost, "expanded": 0} | st)
+    return (tuple(gids), cost), runs
 
 
 def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int = 3):
@@ -127,7 +166,7 @@ def objects_of(tree: SceneTree, gids, independent: bool = False) -> list[ObjectE
         if i < 0:
             continue
         c = tree.cand[name]
-        t = tree.terms.get((key, gid)) or (tree.batch_terms(key, gid)[0] if key in tree.batches else {})
+        t = tree.terms.get((key, gid)) or (tree.batch_terms(key, gid)[0] if key in tree.batches or (key, gid) in tree.single else {})
         rest_T = tree.problem.unique[name].resting.transforms[c["rest"][i]]
         yaw = math.atan2(Tt[1, 0], Tt[0, 0]) - math.atan2(rest_T[1, 0], rest_T[0, 0])
         cost = math.nan
@@ -160,9 +199,10 @@ def estimate(
     See the module docstring. ``camera_from_table`` ((4, 4), +z up from the table) skips plane
     estimation; ``up`` (3 numbers, camera frame) is the direction the table's normal is looked for
     around instead of image-up; ``mask`` (image) and ``bounds`` (table-frame x_min, x_max, y_min,
-    y_max) restrict the workspace. ``on_incumbent(dict)`` is called whenever the search at
-    ``cfg.alpha`` finds a complete scene cheaper than the ones before, and when the depth-first
-    completion after a search cut short gives a cheaper one: ``{"cost", "source" ("search" or
+    y_max) restrict the workspace. ``on_incumbent(dict)`` is called whenever a complete scene
+    at ``cfg.alpha`` is found cheaper than the ones before: the first scene (with ``reorder``, a
+    dive improved by the moves, before the search), a search's (after its moves), or the
+    depth-first completion after a search cut short: ``{"cost", "source" ("search" or
     "dive"), "w" (the search's; None for the dive), "seconds", "objects"}`` (objects as in
     ``Result.to_dict``; their costs may fall later, when the search evaluates their lazy edges).
     With the Focal-MHA* methods the last incumbent is the answer (greedy and bficp report none).
@@ -199,9 +239,12 @@ def estimate(
         runs = []
         # 90 % of what is left to the search; the rest for a dive if it finds no complete scene
         left = None if cfg.time_limit is None else max(0.5, 0.9 * (cfg.time_limit - (time.perf_counter() - t0)))
-        anytime = {}
+        anytime, reported, early = {}, [math.inf], None
 
         def incumbent(gids, cost, source, w=None):
+            if on_incumbent is None or cost >= reported[0]:
+                return
+            reported[0] = cost
             objs = [o.to_dict() for o in objects_of(tree, gids)]
             on_incumbent({"cost": float(cost), "source": source, "w": w, "seconds": round(time.perf_counter() - t0, 3), "objects": objs})
 
@@ -211,8 +254,15 @@ def estimate(
             return lambda r, w: incumbent(r.goal.gids, r.cost, "search", w)
 
         for a in alphas:
-            res, tries = search(tree, a, None if left is None else left / len(alphas), on_better=better(a))
-            anytime[a] = tries
+            share, first = None if left is None else left / len(alphas), []
+            if cfg.reorder and a == cfg.alpha:  # a first answer before the search: a dive, re-ordered
+                t1 = time.perf_counter()
+                early, first = first_scene(tree, a, None if share is None else t1 + share)
+                incumbent(*early, "dive")
+                say(f"depth-first completion, re-ordered: cost {early[1]:.4f} [{time.perf_counter() - t0:.1f} s]")
+                share = None if share is None else max(0.1, share - (time.perf_counter() - t1))
+            res, tries = search(tree, a, share, on_better=better(a))
+            anytime[a] = first + tries
             say(
                 f"alpha {a:g}: {res.status}, cost {res.cost:.4f}, {sum(t['expanded'] for t in tries)} expansions in {len(tries)} searches (w {tries[-1]['w']:g} last) [{time.perf_counter() - t0:.1f} s]"
             )
@@ -221,18 +271,19 @@ def estimate(
         tree.use_alpha(a)  # its refined poses
         st = dict(res.stats.as_dict(), searches=anytime[a])
         st["expanded"] = sum(t["expanded"] for t in anytime[a])  # all the searches of this alpha
-        dived = None
-        if res.status != "solved":  # out of time: a scene completed depth first may be better
+        dived = early
+        if dived is None and res.status != "solved":  # out of time: a scene completed depth first may be better
             dived = dive(tree, a, None if cfg.time_limit is None else t0 + cfg.time_limit)
             say(f"depth-first completion: cost {dived[1]:.4f} [{time.perf_counter() - t0:.1f} s]")
         if dived is not None and (res.goal is None or dived[1] < res.cost):
             gids, cost = dived
             objs = objects_of(tree, gids)
-            if on_incumbent is not None:
-                incumbent(gids, cost, "dive")
+            incumbent(gids, cost, "dive")
             lb = res.lower_bound
             status = "fallback" if res.goal is None else res.status
             bound = cost / lb if lb > 0 and math.isfinite(lb) else math.inf
+            if res.goal is not None:  # cheaper than the search's answer, so within its bound too
+                bound = min(bound, res.bound)
         else:
             gids = res.goal.gids
             objs = objects_of(tree, gids)

@@ -72,7 +72,9 @@ class SceneTree:
     def use_alpha(self, alpha: float) -> None:
         """Make alpha current: its costs, and the refinements its searches kept."""
         self.alpha = alpha
-        self.refined, self.terms, self.evaluated = self._by_alpha.setdefault(alpha, ({}, {}, {}))
+        # single: (parent key, gid) -> (counts, colliding) of an edge scored alone (reorder.py),
+        # per alpha since its parent's placements are that alpha's refinements
+        self.refined, self.terms, self.evaluated, self.single = self._by_alpha.setdefault(alpha, ({}, {}, {}, {}))
 
     def forget(self) -> None:
         """Drop what earlier searches memoised (for comparisons that must start afresh)."""
@@ -129,17 +131,33 @@ class SceneTree:
         res = np.asarray(residual, float)
         return res / max(self.n_obs / self.K, 1.0) if self.cfg.normalize else res
 
+    def kept(self, k: dict, cost: np.ndarray, rr, coll: np.ndarray) -> np.ndarray:
+        """(N,) which of N scored candidates (counts k, edge costs, residuals or None, collision
+        flags) the tree keeps as successors: the pruning rules of :meth:`successors`."""
+        cfg = self.cfg
+        # an object must be seen to be placed: its unhidden pixels (|dR \ dC|) at least
+        # min_visible of its drawn ones (and 8), else a placement hidden behind observed
+        # surfaces would cost at most alpha, less than "not found"
+        keep = ~coll & cfg.shown(k)
+        keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
+        return keep & (cost - (self.residual_part(rr) if rr is not None else 0) <= cfg.max_edge_cost)
+
     def batch_terms(self, parent_key: tuple, gid: int) -> tuple[dict, float]:
-        """(counts, grid cost) of candidate gid when its parent was expanded."""
+        """(counts, grid cost at the current alpha) of candidate gid when its parent was expanded,
+        or when the edge was scored alone (``single``)."""
         name, i = self.gid_of[gid]
         if i < 0:
             return {}, self.null_cost.get((parent_key, name), self.cfg.null_cost)
-        b = self.batches[parent_key]
-        k, cost, res = b.counts[name], b.cost[name], b.residual[name]
-        t = {kk: int(v[i]) for kk, v in k.items()}
-        if res is not None:
-            t["residual"] = int(res[i])
-        return t, float(cost[i])
+        if (parent_key, gid) in self.single:  # scored alone: no batch of these placements at this alpha
+            t = self.single[(parent_key, gid)][0]
+        else:
+            b = self.batches[parent_key]
+            t = {kk: int(v[i]) for kk, v in b.counts[name].items()}
+            if b.residual[name] is not None:
+                t["residual"] = int(b.residual[name][i])
+        # from the counts: the batch's costs are those of the alpha it was expanded at
+        rr = np.array([t["residual"]]) if "residual" in t else None
+        return t, float(self.edge_costs({kk: np.array([v]) for kk, v in t.items() if kk != "residual"}, rr)[0])
 
     # -- the search problem ----------------------------------------------------------------
 
@@ -182,13 +200,7 @@ class SceneTree:
                 k = {kk: memo.scatter(v, idx, c["n"]) for kk, v in res.counts.items()}
                 rr = memo.scatter(res.residual, idx, c["n"]) if residual else None
             cost = self.edge_costs(k, rr)
-            keep = ~coll
-            # an object must be seen to be placed: its unhidden pixels (|dR \ dC|) at least
-            # min_visible of its drawn ones (and 8), else a placement hidden behind observed
-            # surfaces would cost at most alpha, less than "not found"
-            keep &= cfg.shown(k)
-            keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
-            keep &= cost - (self.residual_part(rr) if residual else 0) <= cfg.max_edge_cost
+            keep = self.kept(k, cost, rr, coll)
             batch.counts[name], batch.cost[name], batch.residual[name], batch.colliding[name] = k, cost, rr, coll
             for i in np.flatnonzero(keep).tolist():
                 children.append(State(s.gids + (c["base"] + i,)))

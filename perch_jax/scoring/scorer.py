@@ -296,7 +296,7 @@ class Scorer:
             while len(sc.parents) > 64:
                 sc.parents.popitem(last=False)
         sc.parents.move_to_end(key)
-        if st["residual"] is None:
+        if st["residual"] is None or not need_residual:  # a cached residual set must not reach a call without one
             st = dict(st, residual=to_device(np.zeros(st["depth"].shape, bool)))
         return st
 

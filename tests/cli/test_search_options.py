@@ -31,6 +31,8 @@ def test_ransac_tree_options_reach_the_config(command, tmp_path):
     assert config_of(parser.parse_args(base)).geometric_edge_support == EstimatorConfig().geometric_edge_support
     assert config_of(parser.parse_args(base + ["--search-variant", "unconstrained"])).search_variant == "unconstrained"
     assert config_of(parser.parse_args(base)).search_variant == EstimatorConfig().search_variant == "focal"
+    assert config_of(parser.parse_args(base)).reorder is EstimatorConfig().reorder is True
+    assert config_of(parser.parse_args(base + ["--no-reorder"])).reorder is False
 
 
 @pytest.mark.parametrize("command", ["estimate", "submit"])

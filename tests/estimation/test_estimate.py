@@ -171,10 +171,11 @@ def test_search_bound_against_exhaustive_tree(scene, variant):
             assert res.cost == pytest.approx(best)
 
 
-def test_reported_bound_holds_over_the_tree_as_the_search_left_it(scene):
-    """With lazy ICP edges the reported bound is over the tree whose edges cost their refined value
-    where the search evaluated them and their grid-pose value elsewhere (Result.bound): checked by
-    enumerating every goal of that tree, for single searches and the anytime sequence."""
+def test_reported_bound_holds_over_the_tree_as_the_last_search_saw_it(scene):
+    """With lazy ICP edges (and the re-ordering moves, on by default) the reported bound is over
+    the tree whose edges cost their refined value where they were evaluated before the last search
+    ended and their grid-pose value elsewhere (Result.bound): checked by enumerating every goal of
+    that tree, for single searches and the anytime sequence."""
     from perch_jax.estimation.config import EstimatorConfig
     from perch_jax.estimation.estimator import search
     from perch_jax.estimation.problem import set_up
@@ -190,6 +191,9 @@ def test_reported_bound_holds_over_the_tree_as_the_search_left_it(scene):
         res, runs = search(P, cfg.alpha, None)
         assert res.goal is not None and math.isfinite(res.bound)
         assert P.evaluated  # lazy edges were evaluated, so the two trees differ
+        assert any(r["status"] == "reorder" for r in runs)
+        last = [r for r in runs if r["status"] != "reorder"][-1]
+        seen = {k: P.evaluated[k] for k in list(P.evaluated)[: last["tree_evaluated"]]}
         best, stack = math.inf, [(P.start, 0.0)]
         while stack:
             s, g = stack.pop()
@@ -197,10 +201,10 @@ def test_reported_bound_holds_over_the_tree_as_the_search_left_it(scene):
                 best = min(best, g)
                 continue
             succ = P.successors(s)
-            stack += [(c, g + P.edge_cost(s.key, c.gids[-1])) for c in succ.states]
+            stack += [(c, g + seen.get((s.key, c.gids[-1]), P.batch_terms(s.key, c.gids[-1])[1])) for c in succ.states]
         assert res.cost <= res.bound * best + 1e-9, (w, budget, res.cost, res.bound, best)
         if budget is not None:  # the anytime sequence: w falls, each search no worse than the first
-            ws = [r["w"] for r in runs]
+            ws = [r["w"] for r in runs if r["status"] != "reorder"]
             assert len(runs) > 1 and ws == sorted(ws, reverse=True) and ws[0] == 3.0
             assert res.cost <= runs[0]["cost"] + 1e-12
 
@@ -620,6 +624,9 @@ def test_estimate_rejects_bad_input(scene):
         ("seed", {"seed": -1}),  # was numpy's own ValueError
         ("max_expansions", {"max_expansions": True}),
         ("geometric_matches", {"geometric_matches": 2}),
+        ("alpha", {"alpha": -0.1}),
+        ("null_cost", {"null_cost": -1.0}),  # a negative edge would break the searches and the moves' pruning
+        ("null_cost", {"null_cost": float("nan")}),
     ]:
         with pytest.raises(InputError, match=field):
             estimate(obs, [models[gts[0].obj_id]], EstimatorConfig(**kw))
