@@ -125,9 +125,11 @@ def first_scene(tree: SceneTree, alpha: float, deadline: float | None = None):
     gids, cost = dive(tree, alpha, deadline)
     runs = [{"w": None, "status": "dive", "cost": cost, "expanded": len(gids), "seconds": round(time.perf_counter() - t, 3)}]
     now = time.perf_counter()
-    gids, cost, st = reorder.improve(tree, gids, None if deadline is None else now + REORDER_SHARE * max(0.0, deadline - now))
-    runs.append({"w": None, "status": "reorder", "cost": cost, "expanded": 0} | st)
-    return (tuple(gids), cost), runs
+    moved, c, st = reorder.improve(tree, gids, None if deadline is None else now + REORDER_SHARE * max(0.0, deadline - now))
+    runs.append({"w": None, "status": "reorder", "cost": c, "expanded": 0} | st)
+    # the moves price the dive's path with its lazy edges evaluated: past a deadline (no
+    # evaluations in the dive) a refined pose can prune a later edge, and the path cost inf
+    return (tuple(moved), c) if c < cost else (tuple(gids), cost), runs
 
 
 def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int = 3):
