@@ -103,17 +103,25 @@ def search(tree: SceneTree, alpha: float, time_limit: float | None, max_expansio
     return best, runs
 
 
+def _moves(tree: SceneTree, gids, cost: float, w, deadline: float | None, runs: list):
+    """Re-ordering moves from the scene ``gids`` of ``cost`` (:func:`reorder.improve`) for at
+    most REORDER_SHARE of the time to ``deadline``, the step appended to ``runs`` as {w, status
+    "reorder", cost, expanded 0, seconds, moves, paths, complete}. Returns (gids, cost): the
+    moved scene, or the given one where the moves price nothing cheaper (past a deadline a
+    dive's path has unevaluated lazy edges; evaluated, a refined pose can prune a later edge)."""
+    now = time.perf_counter()
+    moved, c, st = reorder.improve(tree, gids, None if deadline is None else now + REORDER_SHARE * max(0.0, deadline - now))
+    runs.append({"w": w, "status": "reorder", "cost": c, "expanded": 0} | st)
+    return (tuple(moved), c) if c < cost else (tuple(gids), cost)
+
+
 def _reordered(tree: SceneTree, res, w: float, deadline: float | None, runs: list):
     """``res`` with its goal replaced by the cheapest scene re-ordering moves reach from it
-    (:func:`reorder.improve`, until REORDER_SHARE of the time left is spent), and the step
-    appended to ``runs`` as {w (the search's), status "reorder", cost, expanded 0, seconds,
-    moves, paths, complete}. The scene is a goal of the same tree, so the search's bounds hold."""
-    now = time.perf_counter()
-    gids, cost, st = reorder.improve(tree, res.goal.gids, None if deadline is None else now + REORDER_SHARE * max(0.0, deadline - now))
-    runs.append({"w": w, "status": "reorder", "cost": cost, "expanded": 0} | st)
+    (:func:`_moves`). The scene is a goal of the same tree, so the search's bounds hold."""
+    gids, cost = _moves(tree, res.goal.gids, res.cost, w, deadline, runs)
     if cost >= res.cost:
         return res
-    return dataclasses.replace(res, path=[State(tuple(gids[:k])) for k in range(len(gids) + 1)], cost=cost)
+    return dataclasses.replace(res, path=[State(gids[:k]) for k in range(len(gids) + 1)], cost=cost)
 
 
 def first_scene(tree: SceneTree, alpha: float, deadline: float | None = None):
@@ -124,12 +132,7 @@ def first_scene(tree: SceneTree, alpha: float, deadline: float | None = None):
     t = time.perf_counter()
     gids, cost = dive(tree, alpha, deadline)
     runs = [{"w": None, "status": "dive", "cost": cost, "expanded": len(gids), "seconds": round(time.perf_counter() - t, 3)}]
-    now = time.perf_counter()
-    moved, c, st = reorder.improve(tree, gids, None if deadline is None else now + REORDER_SHARE * max(0.0, deadline - now))
-    runs.append({"w": None, "status": "reorder", "cost": c, "expanded": 0} | st)
-    # the moves price the dive's path with its lazy edges evaluated: past a deadline (no
-    # evaluations in the dive) a refined pose can prune a later edge, and the path cost inf
-    return (tuple(moved), c) if c < cost else (tuple(gids), cost), runs
+    return _moves(tree, gids, cost, None, deadline, runs), runs
 
 
 def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int = 3):
@@ -168,7 +171,7 @@ def objects_of(tree: SceneTree, gids, independent: bool = False) -> list[ObjectE
         if i < 0:
             continue
         c = tree.cand[name]
-        t = tree.terms.get((key, gid)) or (tree.batch_terms(key, gid)[0] if key in tree.batches or (key, gid) in tree.single else {})
+        t = tree.terms.get((key, gid)) or (tree.grid_terms(key, gid) if key in tree.batches or (key, gid) in tree.single else {})
         rest_T = tree.problem.unique[name].resting.transforms[c["rest"][i]]
         yaw = math.atan2(Tt[1, 0], Tt[0, 0]) - math.atan2(rest_T[1, 0], rest_T[0, 0])
         cost = math.nan

@@ -28,7 +28,7 @@ def h_overlap(tree, s) -> float:
         key = key_of(prefix)
         t = tree.terms.get((key, gid))
         if t is None and key in tree.batches:
-            t = tree.batch_terms(key, gid)[0]
+            t = tree.grid_terms(key, gid)
         got += t.get("n_o", 0) if t else 0
         prefix.append(gid)
     return max(0.0, 1.0 - got / max(tree.n_obs, 1))

@@ -142,19 +142,26 @@ class SceneTree:
         keep &= k["n_occluding"] <= np.maximum(3, cfg.occlusion_tolerance * k["n_visible"])
         return keep & (cost - (self.residual_part(rr) if rr is not None else 0) <= cfg.max_edge_cost)
 
+    def grid_terms(self, parent_key: tuple, gid: int) -> dict:
+        """The counts of candidate gid's grid pose (PERCH's residual too) when its parent was
+        expanded, or when the edge was scored alone (``single``); {} for "not found"."""
+        name, i = self.gid_of[gid]
+        if i < 0:
+            return {}
+        if (parent_key, gid) in self.single:  # scored alone: no batch of these placements at this alpha
+            return self.single[(parent_key, gid)][0]
+        b = self.batches[parent_key]
+        t = {kk: int(v[i]) for kk, v in b.counts[name].items()}
+        if b.residual[name] is not None:
+            t["residual"] = int(b.residual[name][i])
+        return t
+
     def batch_terms(self, parent_key: tuple, gid: int) -> tuple[dict, float]:
-        """(counts, grid cost at the current alpha) of candidate gid when its parent was expanded,
-        or when the edge was scored alone (``single``)."""
+        """(counts, grid cost at the current alpha) of candidate gid (:meth:`grid_terms`)."""
         name, i = self.gid_of[gid]
         if i < 0:
             return {}, self.null_cost.get((parent_key, name), self.cfg.null_cost)
-        if (parent_key, gid) in self.single:  # scored alone: no batch of these placements at this alpha
-            t = self.single[(parent_key, gid)][0]
-        else:
-            b = self.batches[parent_key]
-            t = {kk: int(v[i]) for kk, v in b.counts[name].items()}
-            if b.residual[name] is not None:
-                t["residual"] = int(b.residual[name][i])
+        t = self.grid_terms(parent_key, gid)
         # from the counts: the batch's costs are those of the alpha it was expanded at
         rr = np.array([t["residual"]]) if "residual" in t else None
         return t, float(self.edge_costs({kk: np.array([v]) for kk, v in t.items() if kk != "residual"}, rr)[0])

@@ -14,22 +14,10 @@ import numpy as np
 import pytest
 
 from perch_jax.data import metrics as M
-from perch_jax.data.bop import BopDataset, read_results
+from perch_jax.data.bop import read_results
 from perch_jax.data.evaluate import model_points
 from perch_jax.errors import InputError
 from perch_jax.geometry.camera import Camera
-
-
-@pytest.fixture(scope="module")
-def scene(tmp_path_factory):
-    from perch_jax.data.synth import SynthConfig, generate
-
-    root = tmp_path_factory.mktemp("estimate-scene")
-    generate(root, SynthConfig(scenes=1, objects=(3, 3), clutter=(1, 1), models="demo", seed=3, wall_probability=0.0))
-    ds = BopDataset(root)
-    gts = ds.ground_truth(1, 0)
-    models = {g.obj_id: ds.load_model(g.obj_id) for g in gts}
-    return ds, gts, models
 
 
 def _correct(ds, gts, models, res) -> dict[int, bool]:

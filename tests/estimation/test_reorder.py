@@ -13,16 +13,10 @@ import pytest
 
 
 @pytest.fixture(scope="module")
-def frame(tmp_path_factory):
-    """One synthetic frame of three demo objects that touch and hide each other, one clutter object."""
-    from perch_jax.data.bop import BopDataset
-    from perch_jax.data.synth import SynthConfig, generate
-
-    out = tmp_path_factory.mktemp("reorder")
-    generate(out, SynthConfig(scenes=1, objects=(3, 3), clutter=(1, 1), models="demo", seed=3, wall_probability=0.0))
-    ds = BopDataset(out)
-    gts = ds.ground_truth(1, 0)
-    return ds.observation(1, 0), [ds.load_model(g.obj_id) for g in gts]
+def frame(scene):
+    """(observation, models) of the estimation tests' synthetic frame (conftest ``scene``)."""
+    ds, gts, models = scene
+    return ds.observation(1, 0), [models[g.obj_id] for g in gts]
 
 
 def _trees(frame, n=3, **kw):
