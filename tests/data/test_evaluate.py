@@ -46,7 +46,7 @@ def synth_results(tmp_path_factory):
     from perch_jax.data.synth import SynthConfig, generate
 
     out = tmp_path_factory.mktemp("evalset")
-    generate(out, SynthConfig(scenes=3, objects=(3, 4), clutter=(0, 1), models="demo", seed=4))
+    generate(out, SynthConfig(scenes=3, objects=(3, 4), clutter=(0, 1), models="demo", seed=4, width=320, height=240))
     ds = BopDataset(out)
     rng = np.random.default_rng(0)
     ests = []

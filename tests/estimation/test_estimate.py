@@ -41,9 +41,9 @@ def _estimate(scene, on_incumbent=None, **kw):
 
 @pytest.fixture(scope="module")
 def cperch(scene):
-    # Search until the bound is proven (w = 2, the default; at w = 3 the first scene within the
-    # bound here misplaces the mug: total cost 1.04 against 0.45 for the truth-like scene).
-    return _estimate(scene, method="cperch", time_limit=None, w=2.0)
+    # Search until the bound is proven at w = 5: the same scene as at w = 2 (cost 0.2748, bound
+    # 1.22 there, 755 expansions) in 255 expansions, a third of the time (2026-12-24).
+    return _estimate(scene, method="cperch", time_limit=None, w=5.0)
 
 
 def test_cperch_finds_every_object(scene, cperch):
@@ -52,7 +52,7 @@ def test_cperch_finds_every_object(scene, cperch):
     assert min(g.visib_fract for g in gts) < 0.95  # ... in which something is hidden
     ok = _correct(ds, gts, models, cperch)
     assert all(ok.values()), ok
-    assert cperch.status == "solved" and 1.0 <= cperch.bound <= 2.0  # proven within w (its truth: the enumeration test)
+    assert cperch.status == "solved" and 1.0 <= cperch.bound <= 5.0  # proven within w (its truth: the enumeration test)
     # the reported poses agree between the camera and table frames
     for o in cperch.objects:
         np.testing.assert_allclose(cperch.camera_from_table @ o.pose_table, o.pose, atol=1e-6)
@@ -104,7 +104,7 @@ def test_d2p_detections_guide_the_search(scene):
 def test_alpha_sweep_gives_weighted_particles(scene, cperch):
     """The sweep (0.2, 1.0) does not list cfg.alpha = 0.5: it is searched too, and the answer is
     its (costs of different alphas do not compare), never the cheapest alpha's."""
-    res = _estimate(scene, method="cperch", alpha_sweep=(0.2, 1.0), time_limit=None, w=2.0)
+    res = _estimate(scene, method="cperch", alpha_sweep=(0.2, 1.0), time_limit=None, w=5.0)
     # The answer is the default alpha's: the same scene, refined poses included, as a search at
     # alpha = 0.5 alone (each alpha keeps its own refinements).
     assert [o.model for o in res.objects] == [o.model for o in cperch.objects]
