@@ -520,17 +520,36 @@ class Scorer:
 
         Returns (N, 3) (dx, dy, dyaw) motions, (N,) correspondence counts and (N,) samples facing
         the camera.
+
+        A pose with no correspondence where it starts never moves (its normal equations are the
+        damping alone: a zero step) and ends with none, so one iteration over every pose finds
+        those and only the others are iterated: the same motions and counts, for a fraction of
+        the work where most grid poses miss the observed surface (58 % of YCB-V 2's grid,
+        BENCHMARKS.md "Planar ICP skips the poses with no correspondence").
         """
         from perch_jax.scoring.refine import icp_planar_points
 
         limits = to_device(np.array([max_dist, max_shift, max_turn, 1e-6], np.float32))
         centres = np.asarray(centres, np.float32)
-        return self._icp_batches(
-            handle, model_id, poses, camera_from_table, samples, 3,
-            lambda pm, nm, P, pad, T, obs, intr: icp_planar_points(
-                pm, nm, to_device(P[pad]), to_device(centres[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD
-            ),
-        )  # fmt: skip
+        poses = np.asarray(poses, np.float32).reshape(-1, 4, 4)
+
+        def icp(rows, n):
+            c = centres[rows]
+            return self._icp_batches(
+                handle, model_id, poses[rows], camera_from_table, samples, 3,
+                lambda pm, nm, P, pad, T, obs, intr: icp_planar_points(
+                    pm, nm, to_device(P[pad]), to_device(c[pad]), T, obs, intr, limits, iterations=n, pad=PAD
+                ),
+            )  # fmt: skip
+
+        every = np.arange(len(poses))
+        if iterations <= 1:
+            return icp(every, iterations)
+        motion, matches, facing = icp(every, 1)
+        live = np.flatnonzero(matches > 0)
+        if len(live):
+            motion[live], matches[live], facing[live] = icp(live, iterations)
+        return motion, matches, facing
 
     def refine_local_poses(
         self,

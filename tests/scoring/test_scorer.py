@@ -200,6 +200,35 @@ def test_local_icp_recovers_a_pose_off_the_plane(demo_models, camera):
     assert ang < 1.0, ang
 
 
+def test_planar_icp_skips_only_poses_that_could_never_move(setup, demo_models):
+    """refine_poses iterates only the poses with a correspondence where they start: its motions
+    and counts are those of the ICP kernel run on every pose for every iteration."""
+    from perch_jax.scoring.refine import icp_planar_points
+    from perch_jax.scoring.scorer import PAD
+
+    s, h, T_ct, _ = setup
+    m = demo_models["bottle"]
+    rng = np.random.default_rng(5)
+    n = 200  # around the bottle (matched) and over the bare table far from it (nothing to match)
+    x = np.concatenate([rng.uniform(-0.11, -0.05, n // 2), rng.uniform(0.2, 0.3, n // 2)])
+    y, a = rng.uniform(-0.02, 0.06, n), rng.uniform(0, 6.28, n)
+    P = camera_poses(T_ct, m.resting.transforms, 0, x, y, a)
+    kw = dict(max_dist=0.02, max_shift=0.02, max_turn=0.2)
+    motion, matches, facing = s.refine_poses(h, "bottle", P, np.stack([x, y], 1), T_ct, iterations=12, **kw)
+    sc = s.scene(h)
+    pm, nm = s._surface_samples("bottle", 400)
+    lim = np.array([0.02, 0.02, 0.2, 1e-6], np.float32)
+    mo, k, f = icp_planar_points(
+        pm, nm, P.astype(np.float32), np.stack([x, y], 1).astype(np.float32), T_ct.astype(np.float32), sc.normals["table"],
+        R.intrinsics_array(sc.camera), lim, iterations=12, pad=PAD,
+    )  # fmt: skip
+    _, first, _ = s.refine_poses(h, "bottle", P, np.stack([x, y], 1), T_ct, iterations=1, **kw)
+    assert (first == 0).sum() >= 20 and (first > 0).sum() >= 20  # both kinds are there
+    assert np.array_equal(matches, np.asarray(k)) and np.array_equal(facing, np.asarray(f))
+    np.testing.assert_allclose(motion, np.asarray(mo), atol=1e-6)
+    assert (matches[first == 0] == 0).all() and (motion[first == 0] == 0).all()
+
+
 def test_subset_candidates_score_as_fresh_renders(setup, demo_models):
     """A subset taken on the device (no rendering) counts what rendering its poses anew does."""
     from perch_jax.errors import InputError
