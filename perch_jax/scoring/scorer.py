@@ -525,7 +525,7 @@ class Scorer:
         damping alone: a zero step) and ends with none, so one iteration over every pose finds
         those and only the others are iterated: the same motions and counts, for a fraction of
         the work where most grid poses miss the observed surface (58 % of YCB-V 2's grid,
-        BENCHMARKS.md "Planar ICP skips the poses with no correspondence").
+        BENCHMARKS.md "Set-up time: where it goes").
         """
         from perch_jax.scoring.refine import icp_planar_points
 
