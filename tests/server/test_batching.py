@@ -13,8 +13,18 @@ from tests.server.conftest import start_server, stop_server
 
 httpx = pytest.importorskip("httpx")
 
-# cheap and reproducible: a coarse grid, no polish, an expansion budget far inside the time limit
-CONFIG = {"time_limit": 600, "max_expansions": 5, "grid_step": 0.08, "yaw_step_deg": 45, "polish": False, "icp": False, "root_keep": 100}
+# cheap and reproducible: a coarse grid, no polish, an expansion budget far inside the time limit,
+# no re-ordering moves (they run to their end under this limit: the call took 51 s with them, 30-40 s without)
+CONFIG = {
+    "time_limit": 600,
+    "max_expansions": 5,
+    "grid_step": 0.08,
+    "yaw_step_deg": 45,
+    "polish": False,
+    "icp": False,
+    "root_keep": 100,
+    "reorder": False,
+}
 
 
 def _gauge(text: str, name: str, kind: str) -> float:
