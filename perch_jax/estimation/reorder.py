@@ -56,11 +56,10 @@ def _null(tree: SceneTree, s: State, name: str) -> float:
     """The cost of "not found" for model ``name`` added to s (as :meth:`SceneTree.successors` gives it)."""
     key = (s.key, name)
     if key not in tree.null_cost:
-        cfg, null = tree.cfg, tree.cfg.null_cost
-        if len(s) == tree.K - 1 and not cfg.clutter_mode:  # last: it leaves the parent's residual set unexplained
+        res = None
+        if len(s) == tree.K - 1 and not tree.cfg.clutter_mode:  # last: it leaves the parent's residual set unexplained
             res = tree.scorer.score_candidates(tree.cand[name]["cid"], tree.placements(s), [0], clutter=False, residual=True)
-            null += float(tree.residual_part(res.residual[:1] + res.counts["res_explained"][:1])[0])
-        tree.null_cost[key] = null
+        tree.null_cost[key] = tree.null_edge(res)
     return tree.null_cost[key]
 
 
@@ -83,13 +82,14 @@ def edge(tree: SceneTree, s: State, gid: int) -> float:
     return tree.evaluate(s, State(s.gids + (gid,)))
 
 
+def edges_of(tree: SceneTree, gids) -> list[float]:
+    """The costs of the tree's edges along the path adding gids in order from the root (:func:`edge`)."""
+    return [edge(tree, State(tuple(gids[:k])), g) for k, g in enumerate(gids)]
+
+
 def path_cost(tree: SceneTree, gids) -> float:
     """The cost of the tree's path adding gids in order from the root (inf if it leaves the tree)."""
-    s, total = State(()), 0.0
-    for g in gids:
-        total += edge(tree, s, g)
-        s = State(s.gids + (g,))
-    return total
+    return sum(edges_of(tree, gids))
 
 
 def _choices(tree: SceneTree, prefix: State, gid: int, tries: int, pool: int) -> list[int]:
@@ -122,7 +122,7 @@ def improve(tree: SceneTree, gids, deadline: float | None = None, tries: int = 3
     gids = tuple(gids)
     if tree.start.key not in tree.batches:  # the candidates of the first place come from the root's expansion
         tree.successors(tree.start)
-    edges = [edge(tree, State(gids[:k]), g) for k, g in enumerate(gids)]
+    edges = edges_of(tree, gids)
     best, moves, paths = sum(edges), 0, 0
 
     def late():
@@ -158,6 +158,6 @@ def improve(tree: SceneTree, gids, deadline: float | None = None, tries: int = 3
         if found is None:
             return gids, best, {"moves": moves, "paths": paths, "seconds": round(time.perf_counter() - t0, 3), "complete": not late()}
         gids, best, moves = found[0], found[1], moves + 1
-        edges = [edge(tree, State(gids[:k]), g) for k, g in enumerate(gids)]
+        edges = edges_of(tree, gids)
         best = sum(edges)  # the same sum, in the order of the new path's edges
     return gids, best, {"moves": moves, "paths": paths, "seconds": round(time.perf_counter() - t0, 3), "complete": False}

@@ -127,6 +127,15 @@ class SceneTree:
             c = c + self.residual_part(residual)
         return c
 
+    def null_edge(self, res=None) -> float:
+        """The cost of "not found": ``cfg.null_cost``, plus, given ``res`` (a scoring of the last
+        place's candidates with ``residual``, PERCH without clutter), the parent's residual set
+        it leaves unexplained (a candidate's residual plus what it explains of that set)."""
+        null = self.cfg.null_cost
+        if res is not None:
+            null += float(self.residual_part(res.residual[:1] + res.counts["res_explained"][:1])[0])
+        return null
+
     def residual_part(self, residual) -> np.ndarray:
         res = np.asarray(residual, float)
         return res / max(self.n_obs / self.K, 1.0) if self.cfg.normalize else res
@@ -213,12 +222,7 @@ class SceneTree:
                 children.append(State(s.gids + (c["base"] + i,)))
                 costs.append(float(cost[i]))
             # "not found": explains nothing (and, last, leaves the parent's residual set unexplained)
-            if seen:
-                null = same.null[name]
-            else:
-                null = cfg.null_cost
-                if residual:
-                    null += float(self.residual_part(res.residual[:1] + res.counts["res_explained"][:1])[0])
+            null = same.null[name] if seen else self.null_edge(res if residual else None)
             batch.null[name] = null
             children.append(State(s.gids + (self.null_gid[name],)))
             costs.append(null)
