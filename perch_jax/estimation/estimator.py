@@ -135,27 +135,51 @@ def first_scene(tree: SceneTree, alpha: float, deadline: float | None = None):
     return _moves(tree, gids, cost, None, deadline, runs), runs
 
 
-def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int = 3):
-    """Complete a scene depth first: from the root, add the cheapest successor each time.
+def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int = 3, look: int = 2):
+    """Complete a scene depth first: from the root, add one successor each time.
 
-    The cheapest ``beam`` successors of a state get their true (lazily refined) cost and the
-    best is taken, so the dive reasons about occlusion like the tree search but explores one
-    path. It gives an answer when the search found no complete scene in its time. Returns
-    (gids, cost).
+    The choices at a state are each model's cheapest successor (its "not found" placement
+    included). The ``beam`` cheapest choices get their true (lazily refined) cost, and the
+    ``look`` cheapest of those are scored one level ahead: the choice's cost plus, per model
+    left, the cost of its cheapest successor there (times the copies left). The dive takes the
+    lowest score. Taking the cheapest of three successors, as it did before it looked ahead, the
+    dive placed YCB-Video scene 2's master chef can before its sugar box; after the can, the
+    sugar box's cheapest successor cost 0.20 against 0.15 before it (grid poses), and the dive
+    ended at cost 0.9885 with the sugar box 0.14 d off. Looking ahead it placed the sugar box first: cost 0.5643, every object
+    within 0.03 d (BENCHMARKS.md, "A dive that looks one level ahead"). Past ``deadline``
+    (time.perf_counter()) nothing more is evaluated or looked ahead at. Returns (gids, cost).
     """
     tree.use_alpha(alpha)
     s, g = tree.start, 0.0
+
+    def cheapest_per_model(succ):
+        best = {}
+        for j, (child, c) in enumerate(zip(succ.states, succ.costs)):
+            name = tree.gid_of[child.gids[-1]][0]
+            if name not in best or c < succ.costs[best[name]]:
+                best[name] = j
+        return sorted(best.values(), key=lambda j: (succ.costs[j], j))
+
+    def in_time():
+        return deadline is None or time.perf_counter() < deadline
+
     while not tree.is_goal(s):
         succ = tree.successors(s)
-        order = np.argsort(succ.costs, kind="stable")[:beam]
-        best, best_c = None, math.inf
-        for j in order:
-            child = succ.states[j]
-            c = succ.costs[j]
-            if succ.lazy[j] and (deadline is None or time.perf_counter() < deadline):
+        choices = []
+        for j in cheapest_per_model(succ)[:beam]:
+            child, c = succ.states[j], succ.costs[j]
+            if succ.lazy[j] and in_time():
                 c = tree.evaluate(s, child)
-            if c < best_c:
-                best, best_c = child, c
+            choices.append((c, child))
+        choices.sort(key=lambda o: o[0])
+        best, best_c, best_score = None, math.inf, math.inf
+        for c, child in choices[: max(1, look) if in_time() else 1]:
+            score = c
+            if look and not tree.is_goal(child):
+                nxt, left = tree.successors(child), tree.remaining(child)
+                score += sum(nxt.costs[j] * left[tree.gid_of[nxt.states[j].gids[-1]][0]] for j in cheapest_per_model(nxt))
+            if score < best_score or best is None:
+                best, best_c, best_score = child, c, score
         s, g = best, g + best_c
     return s.gids, g
 

@@ -19,7 +19,7 @@ def frame(scene):
     return ds.observation(1, 0), [models[g.obj_id] for g in gts]
 
 
-def _trees(frame, n=3, **kw):
+def _trees(frame, n=3, grid_step=0.08, **kw):
     """Two trees over one set-up of the frame's first n objects: one the moves price edges in, one
     that expands every prefix in full."""
     from perch_jax.estimation.config import EstimatorConfig
@@ -27,7 +27,7 @@ def _trees(frame, n=3, **kw):
     from perch_jax.estimation.tree import SceneTree
 
     obs, objs = frame[0], frame[1][:n]
-    cfg = EstimatorConfig(grid_step=0.08, yaw_step_deg=45, time_limit=None, max_edge_cost=1.1, **kw)
+    cfg = EstimatorConfig(grid_step=grid_step, yaw_step_deg=45, time_limit=None, max_edge_cost=1.1, **kw)
     problem = set_up(obs, objs, cfg)
     ref = SceneTree(problem)
     ref.reuse = False  # every batch scored in full
@@ -134,3 +134,33 @@ def test_the_search_takes_a_cheaper_reordered_scene(frame):
     off, _ = _trees(frame, method="cperch", w=10.0, anytime=False, reorder=False)
     res_off, runs_off = search(off, off.cfg.alpha, None)
     assert [r["status"] for r in runs_off] == ["solved"] and res_off.cost == pytest.approx(runs[0]["cost"])
+
+
+def test_the_dive_looks_one_level_ahead(frame):
+    """On two objects (the frame's first and third) the dive's first choice is one of the two
+    models' cheapest placements at the root, and looking one level ahead it completes the scene
+    at the cheapest cost of all the goals that start with either (reference: the tree expanded in
+    full, a goal's cost being its two edges); without the look-ahead it ends at the completion of
+    the cheaper one alone, dearer on this frame."""
+    from perch_jax.estimation.estimator import dive
+    from perch_jax.estimation.tree import SceneTree, State
+
+    tree, ref = _trees((frame[0], [frame[1][0], frame[1][2]]), 2, method="cperch", icp=False, grid_step=0.05)
+    root = ref.successors(State(()))
+    first = {}
+    for s, c in zip(root.states, root.costs):
+        name = ref.gid_of[s.gids[-1]][0]
+        if name not in first or c < first[name][1]:
+            first[name] = (s, c)
+    assert len(first) == 2
+
+    def best_from(starts):
+        return min(c + min(ref.successors(s).costs) for s, c in starts)
+
+    gids, cost = dive(tree, tree.cfg.alpha)
+    assert len(gids) == 2 and gids[0] in {s.gids[-1] for s, _ in first.values()}
+    assert cost == pytest.approx(best_from(first.values()), abs=1e-9)
+    greedy = min(first.values(), key=lambda v: v[1])
+    g0, c0 = dive(SceneTree(tree.problem), tree.cfg.alpha, look=0)
+    assert g0[0] == greedy[0].gids[-1] and c0 == pytest.approx(best_from([greedy]), abs=1e-9)
+    assert c0 > cost + 1e-6
