@@ -147,7 +147,10 @@ def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int
     sugar box's cheapest successor cost 0.20 against 0.15 before it (grid poses), and the dive
     ended at cost 0.9885 with the sugar box 0.14 d off. Looking ahead it placed the sugar box first: cost 0.5643, every object
     within 0.03 d (BENCHMARKS.md, "A dive that looks one level ahead"). Past ``deadline``
-    (time.perf_counter()) nothing more is evaluated or looked ahead at. Returns (gids, cost).
+    (time.perf_counter()) no lazy edge is evaluated (the choices compare at their lower bounds),
+    but the dive still looks ahead: one expansion more per level (the chosen child's is the next
+    level's), and on YCB-V 2 the difference between the sugar box 0.105 d and 0.019 d off.
+    Returns (gids, cost).
     """
     tree.use_alpha(alpha)
     s, g = tree.start, 0.0
@@ -173,7 +176,7 @@ def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int
             choices.append((c, child))
         choices.sort(key=lambda o: o[0])
         best, best_c, best_score = None, math.inf, math.inf
-        for c, child in choices[: max(1, look) if in_time() else 1]:
+        for c, child in choices[: max(1, look)]:
             score = c
             if look and not tree.is_goal(child):
                 nxt, left = tree.successors(child), tree.remaining(child)
@@ -289,7 +292,9 @@ def estimate(
                 early, first = first_scene(tree, a, None if share is None else t1 + share)
                 incumbent(*early, "dive")
                 say(f"depth-first completion, re-ordered: cost {early[1]:.4f} [{time.perf_counter() - t0:.1f} s]")
-                share = None if share is None else max(0.1, share - (time.perf_counter() - t1))
+                # nothing left: no search (past a 0.1-s floor its one or two expansions took 0.3-1.3 s
+                # on the real frames and completed no scene)
+                share = None if share is None else max(0.0, share - (time.perf_counter() - t1))
             res, tries = search(tree, a, share, on_better=better(a))
             anytime[a] = first + tries
             say(
