@@ -836,7 +836,7 @@ def test_the_polish_is_skipped_for_time_and_said(scene):
     and its hypotheses are exactly those of a set-up with no polish (which differ from the
     polished ones); with none (RANSAC-Tree's grid candidates) no model's. The deadline
     (config.setup_deadline) is SETUP_SHARE of a time limit above SHORT_TIME_LIMIT, none at or
-    below it, so a 0.2-s estimate polishes every model (and ends in the fallback)."""
+    below it, so a 0.2-s estimate polishes every model (and answers with its first scene)."""
     import time
 
     from perch_jax.estimation.config import SETUP_SHARE, SHORT_TIME_LIMIT, EstimatorConfig, setup_deadline
@@ -863,4 +863,9 @@ def test_the_polish_is_skipped_for_time_and_said(scene):
     moved = [n for n in names if not np.allclose(full.hyp.cand[n]["camera"], unpolished.hyp.cand[n]["camera"], atol=1e-6)]
     assert moved
     res = _estimate(scene, time_limit=0.2, **kw)
-    assert res.stats["unpolished"] == [] and res.status in ("fallback", "time_limit")
+    assert res.stats["unpolished"] == []
+    # the set-up alone passed the limit: the first scene (a dive, then the moves) is the answer,
+    # and the search after it got no time (not one expansion)
+    runs = res.stats["searches"]
+    assert [r["status"] for r in runs] == ["dive", "reorder", "time_limit"] and runs[2]["expanded"] == 0
+    assert res.status == "fallback" and res.cost == pytest.approx(min(r["cost"] for r in runs[:2]))

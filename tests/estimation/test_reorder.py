@@ -141,7 +141,8 @@ def test_the_dive_looks_one_level_ahead(frame):
     models' cheapest placements at the root, and looking one level ahead it completes the scene
     at the cheapest cost of all the goals that start with either (reference: the tree expanded in
     full, a goal's cost being its two edges); without the look-ahead it ends at the completion of
-    the cheaper one alone, dearer on this frame."""
+    the cheaper one alone, dearer on this frame. With no lazy edge to evaluate (no ICP), a deadline
+    already past changes nothing: the look-ahead goes on past it."""
     from perch_jax.estimation.estimator import dive
     from perch_jax.estimation.tree import SceneTree, State
 
@@ -158,6 +159,7 @@ def test_the_dive_looks_one_level_ahead(frame):
         return min(c + min(ref.successors(s).costs) for s, c in starts)
 
     gids, cost = dive(tree, tree.cfg.alpha)
+    assert dive(SceneTree(tree.problem), tree.cfg.alpha, deadline=0.0) == (gids, cost)  # it looks ahead past a deadline too
     assert len(gids) == 2 and gids[0] in {s.gids[-1] for s, _ in first.values()}
     assert cost == pytest.approx(best_from(first.values()), abs=1e-9)
     greedy = min(first.values(), key=lambda v: v[1])
