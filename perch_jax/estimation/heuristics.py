@@ -13,7 +13,6 @@ import math
 
 import numpy as np
 
-from perch_jax.errors import InputError
 from perch_jax.estimation.config import parse_detection
 from perch_jax.estimation.keys import key_of
 
@@ -47,8 +46,6 @@ def detection_heuristics(tree) -> list:
         det = parse_detection(d)
         if det.confidence < cfg.detection_threshold:
             continue
-        if det.label not in tree.problem.unique:
-            raise InputError("detections.label", f"unknown model {det.label!r}")
         x0, y0, x1, y1 = (int(round(v)) for v in det.box)
         box = np.zeros_like(valid)
         box[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = True

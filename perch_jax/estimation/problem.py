@@ -14,7 +14,7 @@ from collections import Counter
 import numpy as np
 
 from perch_jax.errors import InputError
-from perch_jax.estimation.config import EstimatorConfig, setup_deadline
+from perch_jax.estimation.config import EstimatorConfig, parse_detection, setup_deadline
 from perch_jax.estimation.hypotheses import Hypotheses, build_hypotheses
 from perch_jax.estimation.icp import ObservedCloud
 from perch_jax.geometry.camera import Camera
@@ -166,6 +166,10 @@ def prepare(
         if not isinstance(m, ObjectModel):
             raise InputError("objects", f"expected ObjectModel instances, got {type(m).__name__}")
     unique = {m.name: m for m in models}
+    for d in config.detections or ():  # before the set-up, not after it
+        label = parse_detection(d).label
+        if label not in unique:
+            raise InputError("detections.label", f"unknown model {label!r} (the objects: {', '.join(sorted(unique))})")
     if camera_from_table is not None:
         table = given_table(camera_from_table, observation.depth.shape)
     elif up is not None:

@@ -84,6 +84,7 @@ def test_greedy_and_bruteforce_icp_baselines(scene):
 
 
 def test_d2p_detections_guide_the_search(scene):
+    from perch_jax import EstimatorConfig, estimate
     from perch_jax.geometry.render import render_full
 
     ds, gts, models = scene
@@ -95,8 +96,15 @@ def test_d2p_detections_guide_the_search(scene):
         dets.append({"label": models[g.obj_id].name, "box": (u.min(), v.min(), u.max() + 1, v.max() + 1), "confidence": 0.9})
     res = _estimate(scene, method="d2p", detections=dets, time_limit=None, max_expansions=600)
     assert all(_correct(ds, gts, models, res).values())
+    said = []  # an unknown label fails before the set-up (nothing said: not even the table)
     with pytest.raises(InputError, match="detections.label"):
-        _estimate(scene, method="d2p", detections=[{"label": "nope", "box": (0, 0, 10, 10)}])
+        estimate(
+            ds.observation(1, 0),
+            list(models.values()),
+            EstimatorConfig(method="d2p", detections=[{"label": "nope", "box": (0, 0, 10, 10)}]),
+            progress=said.append,
+        )
+    assert said == []
     with pytest.raises(InputError, match="detections"):
         _estimate(scene, method="d2p")
 
