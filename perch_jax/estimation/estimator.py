@@ -145,12 +145,12 @@ def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int
     lowest score. Taking the cheapest of three successors, as it did before it looked ahead, the
     dive placed YCB-Video scene 2's master chef can before its sugar box; after the can, the
     sugar box's cheapest successor cost 0.20 against 0.15 before it (grid poses), and the dive
-    ended at cost 0.9885 with the sugar box 0.14 d off. Looking ahead it placed the sugar box first: cost 0.5643, every object
-    within 0.03 d (BENCHMARKS.md, "A dive that looks one level ahead"). Past ``deadline``
-    (time.perf_counter()) no lazy edge is evaluated (the choices compare at their lower bounds),
-    but the dive still looks ahead: one expansion more per level (the chosen child's is the next
-    level's), and on YCB-V 2 the difference between the sugar box 0.105 d and 0.019 d off.
-    Returns (gids, cost).
+    ended at cost 0.9885 with the sugar box 0.14 d off. Looking ahead it placed the sugar box
+    before the can: cost 0.5643, every object within 0.03 d (BENCHMARKS.md, "A dive that looks
+    one level ahead"). Past ``deadline`` (time.perf_counter()) no lazy edge is evaluated (the
+    choices compare at their lower bounds), but the dive still looks ahead: one expansion more
+    per level (the chosen child's is the next level's), and on YCB-V 2 the difference between
+    the sugar box 0.105 d and 0.019 d off. Returns (gids, cost).
     """
     tree.use_alpha(alpha)
     s, g = tree.start, 0.0
