@@ -292,8 +292,8 @@ def estimate(
                 early, first = first_scene(tree, a, None if share is None else t1 + share)
                 incumbent(*early, "dive")
                 say(f"depth-first completion, re-ordered: cost {early[1]:.4f} [{time.perf_counter() - t0:.1f} s]")
-                # nothing left: no search (past a 0.1-s floor its one or two expansions took 0.3-1.3 s
-                # on the real frames and completed no scene)
+                # nothing left: no search (given a 0.1-s floor, its two to four expansions took
+                # 0.15-1.3 s on the real frames and found no scene cheaper than the first)
                 share = None if share is None else max(0.0, share - (time.perf_counter() - t1))
             res, tries = search(tree, a, share, on_better=better(a))
             anytime[a] = first + tries
