@@ -166,6 +166,12 @@ def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int
     def in_time():
         return deadline is None or time.perf_counter() < deadline
 
+    def score(c, child):  # its cost, and one level ahead the cheapest successor of every model left
+        if not look or tree.is_goal(child):
+            return c
+        nxt, left = tree.successors(child), tree.remaining(child)
+        return c + sum(nxt.costs[j] * left[tree.gid_of[nxt.states[j].gids[-1]][0]] for j in cheapest_per_model(nxt))
+
     while not tree.is_goal(s):
         succ = tree.successors(s)
         choices = []
@@ -175,14 +181,7 @@ def dive(tree: SceneTree, alpha: float, deadline: float | None = None, beam: int
                 c = tree.evaluate(s, child)
             choices.append((c, child))
         choices.sort(key=lambda o: o[0])
-        best, best_c, best_score = None, math.inf, math.inf
-        for c, child in choices[: max(1, look)]:
-            score = c
-            if look and not tree.is_goal(child):
-                nxt, left = tree.successors(child), tree.remaining(child)
-                score += sum(nxt.costs[j] * left[tree.gid_of[nxt.states[j].gids[-1]][0]] for j in cheapest_per_model(nxt))
-            if score < best_score or best is None:
-                best, best_c, best_score = child, c, score
+        best_c, best = min(choices[: max(1, look)], key=lambda o: score(*o))
         s, g = best, g + best_c
     return s.gids, g
 
