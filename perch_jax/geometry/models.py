@@ -43,7 +43,7 @@ MAX_FACES = 2_000_000  # larger meshes are refused: decimate them first
 MAX_EXTENT_M = 3.0  # objects larger than this (after unit conversion) are refused
 MIN_EXTENT_M = 0.005
 DEFAULT_RENDER_FACES = 1000
-CACHE_VERSION = "4"  # 4: steady resting poses kept (resting.stable_resting_poses)
+CACHE_VERSION = "5"  # 4: steady resting poses kept (resting.stable_resting_poses); 5: render.MESHLET_FLOOR
 
 
 def find_ycbv() -> pathlib.Path | None:
@@ -410,7 +410,7 @@ def _cache_store(digest: str, render: RenderMesh, volume: VolumeGrid, resting: R
             rp=resting.probabilities,
             rs=resting.source,
         )
-        tmp = path.with_suffix(".tmp")
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")  # one per process: two may cache one model at once
         tmp.write_bytes(buf.getvalue())
         tmp.replace(path)  # atomic: a reader never sees half a file
     except OSError as e:

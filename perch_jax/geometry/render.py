@@ -37,7 +37,9 @@ from perch_jax.geometry.arrays import join_rows, to_device
 LADDER = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 3072, 4096, 6144, 8192)
 Z_NEAR = 1e-2  # triangles with a vertex closer than this to the camera plane are not rendered (m)
 BIG_INT = np.int32(0x7F800000)  # the int32 bit pattern of float32 +inf
-MESHLET_STEP = 16  # meshlet counts are padded to multiples of this
+MESHLET_STEP = 16  # meshlet counts are padded to multiples of this,
+MESHLET_FLOOR = 128  # and to at least this: the meshlets of a mesh decimated to the default 1,000
+# faces (models.DEFAULT_RENDER_FACES), so that smaller meshes share its compiled programs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +97,7 @@ def build_meshlets(vertices: np.ndarray, faces: np.ndarray, closed: bool, size: 
     order = np.lexsort((-edge, cell))
     tri = tri[order]
     m = -(-len(tri) // size)
-    m = -(-m // MESHLET_STEP) * MESHLET_STEP  # shared compiled shapes across similar meshes
+    m = max(MESHLET_FLOOR, -(-m // MESHLET_STEP) * MESHLET_STEP)  # shared compiled shapes across similar meshes
     padded = np.zeros((m * size, 3, 3), dtype=np.float32)
     padded[: len(tri)] = tri
     lo, hi = v.min(0), v.max(0)
@@ -149,8 +151,9 @@ def _project(tris, pose, intr, size, closed):
     i1 = jnp.minimum(jnp.floor(vmax), H - 1.0)
     zmin = jnp.minimum(jnp.minimum(z[0], z[1]), z[2])
     live = (zmin > Z_NEAR) & (jnp.abs(area) > 1e-12) & (jnp.abs(dn) > 1e-20) & (j1 >= j0) & (i1 >= i0)
-    if closed:
-        live = live & (dn < 0)  # the outward normal faces the camera
+    # closed: only triangles whose outward normal faces the camera (a traced bool, so that open
+    # and closed meshes share compiled programs)
+    live = live & ((dn < 0) | jnp.logical_not(closed))
     nu = jnp.where(live, j1 - j0 + 1, 0.0)
     nv = jnp.where(live, i1 - i0 + 1, 0.0)
     return dict(u=u, v=v, live=live, i0=i0, j0=j0, i1=i1, j1=j1, nu=nu, nv=nv, area=area, plane=(nx, ny, nz, dn))
@@ -200,13 +203,13 @@ def _meshlet_reduce(tr):
     return lax.reduce(ops, init, comb, (ops[0].ndim - 1,))
 
 
-@functools.partial(jax.jit, static_argnames=("size", "closed"))
+@functools.partial(jax.jit, static_argnames=("size",))
 def prepass(tris, poses, intr, *, size, closed):
     """Which meshlets each pose draws, with which patch size, and where.
 
     Args:
       tris: (M, 9, S) float32 meshlets; poses: (B, 4, 4) float32 camera-from-model.
-      intr: (4,) float32 (fx, fy, cx, cy); size: (W, H) static image size; closed: static.
+      intr: (4,) float32 (fx, fy, cx, cy); size: (W, H) static image size; closed: bool (traced).
     Returns:
       cls: (B, M) int32 patch class of every meshlet: k draws with LADDER[k] x LADDER[k] patches,
         -1 draws nothing.
@@ -239,8 +242,8 @@ def tiling(k: int) -> tuple[int, int]:
     return t, -(-K // t)
 
 
-@functools.partial(jax.jit, static_argnames=("closed", "K", "tiled"), donate_argnames=("buf",))
-def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, closed, K, tiled=True):
+@functools.partial(jax.jit, static_argnames=("K",), donate_argnames=("buf",))
+def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, closed, K):
     """Rasterise a work list of (pose, meshlet, tile) items with K x K patches into a z-buffer.
 
     The z-buffer is a pool of strips of full image width: pose b owns rows ``b*h .. b*h + h - 1``
@@ -257,8 +260,9 @@ def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, c
         inside its ROI.
       items: (N,) int32 flat ids ``b * M + m``; ids >= P * M are padding.
       tiles: (N,) int32 tile offset ``tr * 256 + tc`` in units of K within the triangle's patch.
-      closed: static; K: static patch size (a member of KERNELS); tiled: static, False when every
-        tile offset is 0 (saves the tile arithmetic).
+      closed: bool, traced: open and closed meshes share the program; K: static patch size (a
+        member of KERNELS). With ``closed`` and "every tile offset 0" as static flags the real
+        frames compiled 128 raster programs, without them 75 (BENCHMARKS.md "Fewer raster programs").
     Returns:
       The updated buffer.
     """
@@ -279,11 +283,8 @@ def raster_items(buf, tris, poses, intr, image, roi, origins, items, tiles, *, c
     nx, ny, nz, dn = tr["plane"]
     sgn = jnp.where(tr["area"] >= 0, 1.0, -1.0)
     org = origins[b].astype(jnp.float32)  # (N, 2)
-    if tiled:
-        ti = (tiles // 256).astype(jnp.float32)[:, None] * K
-        tj = (tiles % 256).astype(jnp.float32)[:, None] * K
-    else:
-        ti = tj = 0.0
+    ti = (tiles // 256).astype(jnp.float32)[:, None] * K
+    tj = (tiles % 256).astype(jnp.float32)[:, None] * K
     # Window origin in ROI coordinates, clamped so that the K x K window fits inside the ROI; the
     # triangle's own pixel range [i0, i1] x [j0, j1] is then masked inside the window.
     r = jnp.clip(tr["i0"] + ti - org[:, 0:1], 0, (h - K).astype(jnp.float32))  # (N, S)
@@ -402,7 +403,7 @@ def chunk_size(K: int, S: int) -> int:
 
 
 def work_lists(cls: np.ndarray, S: int, spare: int):
-    """Yield (K, items, tiles, tiled) chunks: every drawn (pose, meshlet, tile) exactly once.
+    """Yield (K, items, tiles) chunks: every drawn (pose, meshlet, tile) exactly once.
 
     Args:
       cls: (B, M) prepass classes; S: triangles per meshlet; spare: a pose index whose items are
@@ -432,7 +433,6 @@ def work_lists(cls: np.ndarray, S: int, spare: int):
     for K, parts in by_kernel.items():
         ids = np.concatenate([p[0] for p in parts])
         tiles = np.concatenate([p[1] for p in parts])
-        tiled = bool(tiles.any())
         n = chunk_size(K, S)
         small = max(16, n // 16)
         s0 = 0
@@ -443,7 +443,7 @@ def work_lists(cls: np.ndarray, S: int, spare: int):
             if len(part) < length:
                 part = np.concatenate([part, np.full(length - len(part), pad, np.int32)])
                 tpart = np.concatenate([tpart, np.zeros(length - len(tpart), np.int32)])
-            yield K, part, tpart, tiled
+            yield K, part, tpart
 
 
 def rasterize(tris, closed: bool, poses, intr, size: tuple[int, int], roi: tuple[int, int], origins, cls: np.ndarray):
@@ -466,8 +466,8 @@ def rasterize(tris, closed: bool, poses, intr, size: tuple[int, int], roi: tuple
     image = to_device(np.array(size, np.int32))
     roi_a = to_device(np.array(roi, np.int32))
     S = tris.shape[2]
-    for K, items, tiles, tiled in work_lists(cls, S, spare=B + 1):
-        buf = raster_items(buf, tris, poses_p, intr, image, roi_a, org, items, tiles, closed=closed, K=K, tiled=tiled)
+    for K, items, tiles in work_lists(cls, S, spare=B + 1):
+        buf = raster_items(buf, tris, poses_p, intr, image, roi_a, org, items, tiles, closed=closed, K=K)
     return zbuffer_depth(buf, to_device(np.asarray(origins, np.int32)[:, 1]), n=B, roi=roi)
 
 
