@@ -110,6 +110,38 @@ def test_batch_sizes_share_compiled_programs(demo_paths, camera):
     assert R.raster_items._cache_size() <= ras + 2 * len(R.KERNELS)
 
 
+def test_open_closed_and_small_meshes_share_compiled_programs(demo_paths, camera):
+    """Whether a mesh is closed is a value, not a compile-time flag, and meshes of up to
+    MESHLET_FLOOR meshlets share one padded shape: after the can's renders, the box's and an
+    open mesh's compile no new prepass or raster program."""
+    import jax.numpy as jnp
+
+    can = trimesh.load(demo_paths["can"])
+    box = trimesh.load(demo_paths["small_box"])
+    ml = R.build_meshlets(can.vertices, can.faces, closed=True)
+    mb = R.build_meshlets(box.vertices, box.faces, closed=True)
+    assert ml.tris.shape == mb.tris.shape == (R.MESHLET_FLOOR, 9, ml.size)
+    cam = camera.downsampled(4)
+    P = random_poses(40, np.random.default_rng(2), z=(0.7, 0.9), xy=0.05)
+    R.render_full(ml, P, cam)
+    pre, ras = R.prepass._cache_size(), R.raster_items._cache_size()
+    R.render_full(mb, P, cam)
+    R.render_full(R.Meshlets(ml.tris, False, ml.corners, ml.n_faces), P, cam)
+    assert R.prepass._cache_size() == pre
+    # the same work list drawn as a closed and as an open mesh: one raster program
+    tris, intr, size = jnp.asarray(ml.tris), jnp.asarray(R.intrinsics_array(cam)), (cam.width, cam.height)
+    Pd = jnp.asarray(np.concatenate([P, np.repeat(P[:1], R.batch_bucket(len(P)) - len(P), 0)]).astype(np.float32))
+    cls, bbox = R.prepass(tris, Pd, intr, size=size, closed=True)
+    roi, origins, _ = R.roi_for(np.asarray(bbox), size)
+    closed = np.asarray(R.rasterize(tris, True, Pd, intr, size, roi, origins, np.asarray(cls)))
+    ras = R.raster_items._cache_size()
+    opened = np.asarray(R.rasterize(tris, False, Pd, intr, size, roi, origins, np.asarray(cls)))
+    assert R.raster_items._cache_size() == ras
+    # drawn open, the back faces of the drawn meshlets lie behind their front faces
+    assert np.array_equal(np.isfinite(closed), np.isfinite(opened))
+    assert np.abs(closed[np.isfinite(closed)] - opened[np.isfinite(opened)]).max() <= 1e-3
+
+
 def test_batches_larger_than_a_chunk_are_split(demo_paths, camera):
     mesh = trimesh.load(demo_paths["small_box"])
     ml = R.build_meshlets(mesh.vertices, mesh.faces, closed=True)
