@@ -75,7 +75,10 @@ def build_volume(mesh, spacing: float | None = None, max_voxels: int = 2_000_000
     centres = origin + spacing * grid
     # Only distances up to MAX_DELTA matter (V(O) is sdf <= delta): bounded queries are fast.
     bound = MAX_DELTA + 2 * spacing
-    dist, _ = cKDTree(pts).query(centres, distance_upper_bound=bound, workers=-1)
+    # An unbalanced, non-compact tree: the same exact distances, 4-6x faster on surface samples
+    # (the balanced build splits a 2-D sheet of points badly; BENCHMARKS.md "Model preprocessing").
+    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)
+    dist, _ = tree.query(centres, distance_upper_bound=bound, workers=-1)
     dist = np.minimum(dist, bound).reshape(dims)
     # Sign: voxels touched by the surface (within one voxel) form a shell; everything the outside
     # flood fill cannot reach, shell excluded, is inside.

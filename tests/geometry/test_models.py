@@ -217,3 +217,20 @@ def test_volume_grid_matches_trimesh_containment(demo_paths, cache):
     inside = m.mesh.contains(pts)
     far = np.abs(trimesh.proximity.signed_distance(m.mesh, pts)) > 2 * m.volume.spacing
     assert np.mean((sdf <= 0)[far] == inside[far]) > 0.995
+
+
+def test_volume_grid_distances_match_trimesh_closest_points(demo_paths, cache):
+    """|sdf| at voxel centres within the grid's bound is the distance to the surface: never less
+    than trimesh's closest-point distance, to 10 um (it is the distance to surface samples) and, for
+    99 % of the voxels, within 1 mm more (the samples' spacing)."""
+    from perch_jax.geometry.volume import MAX_DELTA
+
+    m = load_model(demo_paths["bottle"], units="m")
+    g = m.volume
+    idx = np.argwhere(np.abs(g.sdf) < MAX_DELTA)
+    idx = idx[np.random.default_rng(1).choice(len(idx), 3000, replace=False)]
+    centres = g.origin + g.spacing * idx
+    _, exact, _ = trimesh.proximity.closest_point(m.mesh, centres)
+    got = np.abs(g.sdf[tuple(idx.T)])
+    assert (got >= exact - 1e-5).all()  # 10 um: float32 and trimesh's own rounding
+    assert np.percentile(got - exact, 99) < 1e-3, np.percentile(got - exact, 99)
