@@ -154,9 +154,10 @@ def stable_resting_poses(
 def _same_up_to_yaw(a: np.ndarray, b: np.ndarray, tol: float, step_deg: float = 5.0, chunk: int = 12) -> bool:
     """Whether point clouds a and b (resting on z = 0) coincide after a yaw and an x-y shift.
 
-    The yaws are tried ``chunk`` at a time in one KD-tree query on every core (each yaw's points
-    and mean distance computed as one at a time would: the same answer, 1.5x faster on 2 cores
-    for a pitcher's 529 comparisons)."""
+    The yaws are tried ``chunk`` at a time in one KD-tree query on every core, each yaw's points
+    and mean distance computed as one at a time would (the same poses on the 29 shared meshes;
+    the pitcher base's 529 comparisons 16.5 -> 9.7 s on 2 cores, BENCHMARKS.md "Model
+    preprocessing")."""
     # Cheap rejection: heights must agree.
     if abs(a[:, 2].max() - b[:, 2].max()) > 2 * tol:
         return False

@@ -102,12 +102,12 @@ def downsample(obs: Observation, factor: int) -> tuple[np.ndarray, Camera]:
         return np.where(valid, d, 0).astype(np.float32), cam
     blocks = np.where(valid, d, np.nan).reshape(h, factor, w, factor).transpose(0, 2, 1, 3).reshape(h, w, -1)
     count = valid.reshape(h, factor, w, factor).sum((1, 3))
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(blocks, axis=2)
+    # The median of each block's valid depths, from a sort that puts the NaNs last: what
+    # np.nanmedian gives (the same arrays on the real frames at factors 2-8), without its warning
+    # on all-NaN blocks, which a warnings filter cannot silence safely under concurrent searches.
+    s = np.sort(blocks, axis=2)
+    k = np.maximum(count, 1)[..., None]
+    med = (np.take_along_axis(s, (k - 1) // 2, 2)[..., 0] + np.take_along_axis(s, k // 2, 2)[..., 0]) / 2
     out = np.where(count * 2 >= factor * factor, med, 0.0)
     return np.nan_to_num(out, nan=0.0).astype(np.float32), cam
 

@@ -150,6 +150,48 @@ def test_box_has_three_resting_poses_and_the_floor_drops_rare_unsteady_ones(demo
     assert len(load_model(demo_paths["mug"], units="m", resting_floor=0.3).resting) < len(load_model(demo_paths["mug"], units="m").resting)
 
 
+def test_same_up_to_yaw_agrees_with_one_yaw_at_a_time():
+    """The batched yaw comparison against a brute force over the same 72 yaws, one KD-tree query
+    each: a mug's cloud turned by 40 degrees and shifted matches, its mirror image and the mug lying
+    on its side do not, and 30 random pairs of poses give the same answers."""
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    from perch_jax.geometry.resting import _same_up_to_yaw
+
+    def brute(a, b, tol):
+        if abs(a[:, 2].max() - b[:, 2].max()) > 2 * tol:
+            return False
+        a, b = a - np.r_[a[:, :2].mean(0), 0.0], b - np.r_[b[:, :2].mean(0), 0.0]
+        tree = cKDTree(b)
+        for ang in np.radians(np.arange(0.0, 360.0, 5.0)):
+            R = Rotation.from_euler("z", ang).as_matrix()
+            if np.minimum(tree.query(a @ R.T, distance_upper_bound=4 * tol)[0], 4 * tol).mean() <= tol:
+                return True
+        return False
+
+    mug = trimesh.creation.annulus(r_min=0.035, r_max=0.04, height=0.09)
+    mug = trimesh.util.concatenate(
+        [mug, trimesh.creation.box(extents=(0.03, 0.01, 0.05), transform=trimesh.transformations.translation_matrix((0.05, 0, 0)))]
+    )
+    rng = np.random.default_rng(0)
+    pts = trimesh.sample.sample_surface(mug, 1500, seed=0)[0]
+
+    def resting(R):
+        p = pts @ R.T
+        return p - [0, 0, p[:, 2].min()]
+
+    up = resting(np.eye(3))
+    tol = 0.003
+    turned = up @ Rotation.from_euler("z", 40, degrees=True).as_matrix().T + [0.1, -0.2, 0]
+    assert _same_up_to_yaw(up, turned, tol)
+    assert not _same_up_to_yaw(up, resting(Rotation.from_euler("x", 90, degrees=True).as_matrix()), tol)
+    clouds = [resting(Rotation.random(random_state=k).as_matrix()) for k in range(6)] + [up, turned]
+    for _ in range(30):
+        i, j = rng.choice(len(clouds), 2)
+        assert _same_up_to_yaw(clouds[i], clouds[j], tol) == brute(clouds[i], clouds[j], tol), (i, j)
+
+
 def test_tipping_angle_of_a_cylinder_hand_computed():
     """Upright, a cylinder of radius r and height h tips at atan(r cos(pi/n) / (h / 2)) (n-gon base)."""
     from perch_jax.geometry.resting import tipping_angle

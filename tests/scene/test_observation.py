@@ -39,3 +39,28 @@ def test_nan_and_inf_are_missing_data_never_points(camera):
     small, cam = downsample(obs, 4)
     assert small.shape == (120, 160) and np.all(small[:7] == 0) and np.all(small[8:] == pytest.approx(0.8))
     assert cam.fx == pytest.approx(camera.fx / 4) and cam.cx == pytest.approx((camera.cx + 0.5) / 4 - 0.5)
+
+
+@pytest.mark.parametrize("factor", [2, 3, 4])
+def test_downsample_is_the_block_median_of_the_valid_depths_without_warnings(camera, factor):
+    """Against np.nanmedian per block (valid where at least half the block is): random depths with
+    holes, whole blocks missing included, and no RuntimeWarning (a warnings filter around
+    nanmedian was not safe under concurrent searches)."""
+    import warnings
+
+    rng = np.random.default_rng(factor)
+    d = rng.uniform(0.4, 2.0, (480, 640))
+    d[rng.random((480, 640)) < 0.3] = 0  # scattered holes
+    d[100:160, 200:320] = 0  # a shadow: whole blocks missing
+    obs = make_observation(d, camera)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        small, _ = downsample(obs, factor)
+    h, w = 480 // factor, 640 // factor
+    blocks = np.where(obs.valid, obs.depth, np.nan)[: h * factor, : w * factor].astype(np.float32)
+    blocks = blocks.reshape(h, factor, w, factor).transpose(0, 2, 1, 3).reshape(h, w, -1)
+    n = np.isfinite(blocks).sum(2)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = np.where(n * 2 >= factor * factor, np.nanmedian(blocks, axis=2), 0.0)
+    assert (n == 0).any() and np.array_equal(small, np.nan_to_num(want).astype(np.float32))
