@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 import warnings
 from typing import NamedTuple
 
@@ -117,6 +118,9 @@ class PlaneModel:
         return self.n is not None
 
 
+_WARNING_FILTERS = threading.Lock()
+
+
 def fit_plane(pts, band, rng, iterations: int, valid=None):
     """RANSAC plane (n, d, inlier count) of (N, 3) points with (N,) inlier bands, or None:
     ``skimage.measure.ransac`` over 3-point samples, ``valid(n)`` rejecting sampled planes (by
@@ -124,8 +128,11 @@ def fit_plane(pts, band, rng, iterations: int, valid=None):
     ``valid`` is not asked again: the callers refine and check the plane they keep)."""
     if len(pts) < 3:
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # "no inliers" / "refit not valid": handled below
+    # "no inliers" / "refit not valid" are handled below. warnings.catch_warnings swaps the
+    # process's filters and is not thread-safe: two fits in concurrent searches, exiting out of
+    # order, would leave every warning ignored for good. The lock keeps ours one at a time.
+    with _WARNING_FILTERS, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
         model, inl = ransac(
             (pts, band),
             PlaneModel,

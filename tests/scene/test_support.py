@@ -188,3 +188,32 @@ def test_preprocessing_errors(camera):
     flat = make_observation(np.full((480, 640), 0.9), camera)  # a wall facing the camera: no table
     with pytest.raises(InputError, match="no support plane"):
         estimate_table(flat)
+
+
+def test_concurrent_plane_fits_leave_the_warning_filters_as_they_were():
+    """Plane fits in eight threads, half of them with no valid plane (skimage warns "no inliers",
+    silenced inside the fit): afterwards the process's warning filters are exactly the ones
+    before (an unguarded warnings.catch_warnings, exited out of order, left "ignore" behind)."""
+    import threading
+    import warnings
+
+    from perch_jax.scene.support import fit_plane
+
+    rng = np.random.default_rng(0)
+    flat = np.c_[rng.uniform(-1, 1, (300, 2)), rng.normal(0, 1e-3, 300)]
+    band = np.full(300, 0.004)
+    before = list(warnings.filters)
+    found = []
+
+    def work(k):
+        for i in range(40):
+            up = np.array([0.0, 0.0, 1.0]) if (k + i) % 2 else np.array([1.0, 0.0, 0.0])  # no plane faces +x
+            found.append(fit_plane(flat, band, np.random.default_rng(i), 20, lambda n, up=up: abs(n @ up) >= 0.95) is not None)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert list(warnings.filters) == before
+    assert sum(found) == 160  # the +z fits found the plane, the +x ones none
