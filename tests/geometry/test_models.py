@@ -152,8 +152,8 @@ def test_box_has_three_resting_poses_and_the_floor_drops_rare_unsteady_ones(demo
 
 def test_same_up_to_yaw_agrees_with_one_yaw_at_a_time():
     """The batched yaw comparison against a brute force over the same 72 yaws, one KD-tree query
-    each: a mug's cloud turned by 40 degrees and shifted matches, its mirror image and the mug lying
-    on its side do not, and 30 random pairs of poses give the same answers."""
+    each: a mug's cloud turned by 40 degrees and shifted matches, the mug lying on its side does
+    not, and 30 random pairs of poses give the same answers."""
     from scipy.spatial import cKDTree
     from scipy.spatial.transform import Rotation
 
