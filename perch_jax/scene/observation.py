@@ -108,8 +108,8 @@ def downsample(obs: Observation, factor: int) -> tuple[np.ndarray, Camera]:
     s = np.sort(blocks, axis=2)
     k = np.maximum(count, 1)[..., None]
     med = (np.take_along_axis(s, (k - 1) // 2, 2)[..., 0] + np.take_along_axis(s, k // 2, 2)[..., 0]) / 2
-    out = np.where(count * 2 >= factor * factor, med, 0.0)
-    return np.nan_to_num(out, nan=0.0).astype(np.float32), cam
+    # a block with no valid depth (its med NaN) has count 0 and gets 0: no nan_to_num needed
+    return np.where(count * 2 >= factor * factor, med, 0.0).astype(np.float32), cam
 
 
 def depth_range(depth: np.ndarray) -> tuple[float, float]:
