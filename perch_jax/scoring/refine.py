@@ -93,6 +93,19 @@ def _facing(P, pts_m, nrm_m):
     return px, py, pz, (nxc * px + nyc * py + nzc * pz < 0) & (pz > 1e-2)
 
 
+def _compact(px, py, pz, ok, keep):
+    """The samples facing the camera moved to the front: (keep,) each of px, py, pz and ok (the
+    unused slots False), from (S,) each; ``keep`` None leaves them as they are. A pose with more
+    than ``keep`` facing samples loses the rest: the caller reruns those (see Scorer._icp_batches).
+    The kernels' sums then run over ``keep`` samples instead of S (the same terms, summed in
+    another order)."""
+    if keep is None:
+        return px, py, pz, ok
+    k = jnp.flatnonzero(ok, size=keep, fill_value=0)
+    used = jnp.arange(keep) < jnp.sum(ok)
+    return px[k], py[k], pz[k], used
+
+
 def _associate(qx, qy, qz, ok0, T_ct, scene, intr, max_dist, pad):
     """Projective data association of table-frame samples (N,) each: each is projected into the
     observed image and paired with the observed point at its pixel. Returns (close (N,) bool: a
@@ -119,8 +132,8 @@ def _associate(qx, qy, qz, ok0, T_ct, scene, intr, max_dist, pad):
     return close, r, (tx, ty, tz)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "pad"))
-def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *, iterations, pad):
+@functools.partial(jax.jit, static_argnames=("iterations", "pad", "keep"))
+def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *, iterations, pad, keep=None):
     """Planar projective point-to-plane ICP of model surface samples, no rendering needed.
 
     Each hypothesis uses the samples whose normal faces the camera (self-occlusion of concave
@@ -132,7 +145,8 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
         their model origins (the turn centres).
       T_ct: (4, 4) float32 camera-from-table; scene: (H+2p, W+2p, 8) float32 from
         :func:`observed_table`; intr: (4,) fx, fy, cx, cy; limits: (4,) max_dist (m), max_shift
-        (m, per axis), max_turn (rad), damping; iterations, pad: static.
+        (m, per axis), max_turn (rad), damping; iterations, pad: static; keep: static, None or
+        how many facing samples a hypothesis pairs at most (see :func:`_compact`).
     Returns:
       motion: (B, 3) (dx, dy, dyaw); matches: (B,) int32 correspondences; facing: (B,) int32
       samples facing the camera.
@@ -141,7 +155,8 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
     R, t = T_ct[:3, :3], T_ct[:3, 3]
 
     def one(P, c):
-        px, py, pz, ok0 = _facing(P, pts_m, nrm_m)
+        px, py, pz, ok_all = _facing(P, pts_m, nrm_m)
+        px, py, pz, ok0 = _compact(px, py, pz, ok_all, keep)
         dxc, dyc, dzc = px - t[0], py - t[1], pz - t[2]
         tx = R[0, 0] * dxc + R[1, 0] * dyc + R[2, 0] * dzc
         ty = R[0, 1] * dxc + R[1, 1] * dyc + R[2, 1] * dzc
@@ -167,7 +182,7 @@ def icp_planar_points(pts_m, nrm_m, poses, centres, T_ct, scene, intr, limits, *
             return new, jnp.sum(close).astype(jnp.int32)
 
         m, counts = jax.lax.scan(step, jnp.zeros(3, jnp.float32), None, length=iterations)
-        return m, counts[-1], jnp.sum(ok0).astype(jnp.int32)
+        return m, counts[-1], jnp.sum(ok_all).astype(jnp.int32)
 
     return jax.vmap(one)(poses, centres)
 
@@ -180,8 +195,8 @@ def _rotvec(w):
     return jnp.eye(3) + jnp.sin(th) * K + (1 - jnp.cos(th)) * (K @ K)
 
 
-@functools.partial(jax.jit, static_argnames=("iterations", "pad"))
-def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iterations, pad):
+@functools.partial(jax.jit, static_argnames=("iterations", "pad", "keep"))
+def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iterations, pad, keep=None):
     """Local 6-DoF projective point-to-plane ICP of model surface samples, no rendering needed.
 
     The motion is a rotation vector (rx, ry, rz) about the model origin and a translation
@@ -196,7 +211,8 @@ def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iteratio
       poses: (B, 4, 4) float32 camera-from-model of the hypotheses.
       T_ct: (4, 4) float32 camera-from-table; scene: (H+2p, W+2p, 8) float32 from
         :func:`observed_table`; intr: (4,) fx, fy, cx, cy; limits: (6,) max_dist (m), max_shift
-        (m), max_lift (m), max_turn (rad), max_tilt (rad), damping; iterations, pad: static.
+        (m), max_lift (m), max_turn (rad), max_tilt (rad), damping; iterations, pad, keep:
+        static, as in :func:`icp_planar_points`.
     Returns:
       motion: (B, 6) (rx, ry, rz, tx, ty, tz); matches: (B,) int32 correspondences; facing: (B,)
       int32 samples facing the camera.
@@ -210,7 +226,8 @@ def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iteratio
     R, t = T_ct[:3, :3], T_ct[:3, 3]
 
     def one(P):
-        pcx, pcy, pcz, ok0 = _facing(P, pts_m, nrm_m)
+        pcx, pcy, pcz, ok_all = _facing(P, pts_m, nrm_m)
+        pcx, pcy, pcz, ok0 = _compact(pcx, pcy, pcz, ok_all, keep)
         dx, dy, dz = pcx - t[0], pcy - t[1], pcz - t[2]
         # table frame, relative to the model origin o
         o = (P[:3, 3] - t) @ R
@@ -237,6 +254,6 @@ def icp_local_points(pts_m, nrm_m, poses, T_ct, scene, intr, limits, *, iteratio
             return new, jnp.sum(close).astype(jnp.int32)
 
         m, counts = jax.lax.scan(step, jnp.zeros(6, jnp.float32), None, length=iterations)
-        return m, counts[-1], jnp.sum(ok0).astype(jnp.int32)
+        return m, counts[-1], jnp.sum(ok_all).astype(jnp.int32)
 
     return jax.vmap(one)(poses)

@@ -22,6 +22,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import itertools
+import math
 import threading
 import time
 
@@ -43,6 +44,9 @@ from perch_jax.scoring.requests import Placement, ScoreRequest, ScoreResult, edg
 __all__ = ["MAX_HYPOTHESES", "Placement", "ScoreRequest", "ScoreResult", "Scorer", "ScorerConfig", "edge_cost", "pose_key"]
 
 PAD = C.MAX_RADIUS
+# the share of a model's ICP samples a pose's kernel pairs at most (those facing the camera; the
+# poses with more are run again on all): the real frames' grid poses had 0.40-0.60 facing
+FACING_KEEP = 0.625
 MAX_HYPOTHESES = 1_000_000  # per request
 
 
@@ -537,8 +541,8 @@ class Scorer:
             c = centres[rows]
             return self._icp_batches(
                 handle, model_id, poses[rows], camera_from_table, samples, 3,
-                lambda pm, nm, P, pad, T, obs, intr: icp_planar_points(
-                    pm, nm, to_device(P[pad]), to_device(c[pad]), T, obs, intr, limits, iterations=n, pad=PAD
+                lambda pm, nm, P, pad, T, obs, intr, keep: icp_planar_points(
+                    pm, nm, to_device(P[pad]), to_device(c[pad]), T, obs, intr, limits, iterations=n, pad=PAD, keep=keep
                 ),
             )  # fmt: skip
 
@@ -576,12 +580,22 @@ class Scorer:
         limits = to_device(np.array([max_dist, max_shift, max_lift, max_turn, max_tilt, 1e-6], np.float32))
         return self._icp_batches(
             handle, model_id, poses, camera_from_table, samples, 6,
-            lambda pm, nm, P, pad, T, obs, intr: icp_local_points(pm, nm, to_device(P[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD),
+            lambda pm, nm, P, pad, T, obs, intr, keep: icp_local_points(
+                pm, nm, to_device(P[pad]), T, obs, intr, limits, iterations=iterations, pad=PAD, keep=keep
+            ),
         )  # fmt: skip
 
     def _icp_batches(self, handle, model_id, poses, camera_from_table, samples: int, dof: int, run):
         """Run an ICP kernel over (N, 4, 4) poses in padded chunks of at most MAX_BATCH (bucketed
-        sizes: few compiled shapes). Returns ((N, dof) motions, (N,) matches, (N,) facing)."""
+        sizes: few compiled shapes). Returns ((N, dof) motions, (N,) matches, (N,) facing).
+
+        The kernels pair only the samples facing the camera: 0.40-0.60 of them over the real
+        frames' grid poses (BENCHMARKS.md, "The set-up's ICP on the samples facing the camera").
+        So each runs on the first FACING_KEEP of them per pose, and the poses with more are run
+        again on all: every facing sample is paired, the same terms as the kernel on all samples,
+        summed in another order (float32 rounding; ICP iterations can carry it further).
+        """
+        keep = max(1, math.ceil(FACING_KEEP * samples))
         with self._lock:
             sc = self.scene(handle)
             pm, nm = self._surface_samples(model_id, samples)
@@ -592,14 +606,19 @@ class Scorer:
             motion = np.zeros((N, dof), np.float32)
             matches = np.zeros(N, np.int64)
             facing = np.zeros(N, np.int64)
-            for s0 in range(0, N, R.MAX_BATCH):
-                idx = np.arange(s0, min(N, s0 + R.MAX_BATCH))
-                nb = R.batch_bucket(len(idx))
-                pad = np.concatenate([idx, np.repeat(idx[:1], nb - len(idx))]) if nb > len(idx) else idx
-                mo, k, f = run(pm, nm, P, pad, T, sc.normals["table"], intr)
-                motion[idx] = np.asarray(mo)[: len(idx)]
-                matches[idx] = np.asarray(k)[: len(idx)]
-                facing[idx] = np.asarray(f)[: len(idx)]
+
+            def batches(rows, k):
+                for s0 in range(0, len(rows), R.MAX_BATCH):
+                    idx = rows[s0 : s0 + R.MAX_BATCH]
+                    nb = R.batch_bucket(len(idx))
+                    pad = np.concatenate([idx, np.repeat(idx[:1], nb - len(idx))]) if nb > len(idx) else idx
+                    mo, m, f = run(pm, nm, P, pad, T, sc.normals["table"], intr, k)
+                    motion[idx] = np.asarray(mo)[: len(idx)]
+                    matches[idx] = np.asarray(m)[: len(idx)]
+                    facing[idx] = np.asarray(f)[: len(idx)]
+
+            batches(np.arange(N), keep if keep < samples else None)
+            batches(np.flatnonzero(facing > keep), None)
             return motion, matches, facing
 
     def _surface_samples(self, model_id: str, samples: int):

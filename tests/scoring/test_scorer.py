@@ -200,33 +200,84 @@ def test_local_icp_recovers_a_pose_off_the_plane(demo_models, camera):
     assert ang < 1.0, ang
 
 
-def test_planar_icp_skips_only_poses_that_could_never_move(setup, demo_models):
-    """refine_poses iterates only the poses with a correspondence where they start: its motions
-    and counts are those of the ICP kernel run on every pose for every iteration."""
+def _bottle_icp_poses(setup, demo_models):
+    """200 planar poses of the bottle: around it (matched) and over the bare table (nothing to match)."""
+    s, h, T_ct, _ = setup
+    m = demo_models["bottle"]
+    rng = np.random.default_rng(5)
+    n = 200
+    x = np.concatenate([rng.uniform(-0.11, -0.05, n // 2), rng.uniform(0.2, 0.3, n // 2)])
+    y, a = rng.uniform(-0.02, 0.06, n), rng.uniform(0, 6.28, n)
+    return camera_poses(T_ct, m.resting.transforms, 0, x, y, a), np.stack([x, y], 1)
+
+
+def _planar_kernel(setup, P, c, iterations, keep):
     from perch_jax.scoring.refine import icp_planar_points
     from perch_jax.scoring.scorer import PAD
 
     s, h, T_ct, _ = setup
-    m = demo_models["bottle"]
-    rng = np.random.default_rng(5)
-    n = 200  # around the bottle (matched) and over the bare table far from it (nothing to match)
-    x = np.concatenate([rng.uniform(-0.11, -0.05, n // 2), rng.uniform(0.2, 0.3, n // 2)])
-    y, a = rng.uniform(-0.02, 0.06, n), rng.uniform(0, 6.28, n)
-    P = camera_poses(T_ct, m.resting.transforms, 0, x, y, a)
-    kw = dict(max_dist=0.02, max_shift=0.02, max_turn=0.2)
-    motion, matches, facing = s.refine_poses(h, "bottle", P, np.stack([x, y], 1), T_ct, iterations=12, **kw)
     sc = s.scene(h)
     pm, nm = s._surface_samples("bottle", 400)
     lim = np.array([0.02, 0.02, 0.2, 1e-6], np.float32)
-    mo, k, f = icp_planar_points(
-        pm, nm, P.astype(np.float32), np.stack([x, y], 1).astype(np.float32), T_ct.astype(np.float32), sc.normals["table"],
-        R.intrinsics_array(sc.camera), lim, iterations=12, pad=PAD,
+    out = icp_planar_points(
+        pm, nm, P.astype(np.float32), c.astype(np.float32), T_ct.astype(np.float32), sc.normals["table"],
+        R.intrinsics_array(sc.camera), lim, iterations=iterations, pad=PAD, keep=keep,
     )  # fmt: skip
-    _, first, _ = s.refine_poses(h, "bottle", P, np.stack([x, y], 1), T_ct, iterations=1, **kw)
+    return tuple(np.asarray(v) for v in out)
+
+
+def test_planar_icp_skips_only_poses_that_could_never_move(setup, demo_models):
+    """refine_poses iterates only the poses with a correspondence where they start: its motions
+    and counts are those of the ICP kernel run on every pose for every iteration (on the facing
+    samples as refine_poses runs it: the first FACING_KEEP share, all for the poses with more)."""
+    import math
+
+    from perch_jax.scoring.scorer import FACING_KEEP
+
+    s, h, T_ct, _ = setup
+    P, c = _bottle_icp_poses(setup, demo_models)
+    kw = dict(max_dist=0.02, max_shift=0.02, max_turn=0.2)
+    motion, matches, facing = s.refine_poses(h, "bottle", P, c, T_ct, iterations=12, **kw)
+    keep = math.ceil(FACING_KEEP * 400)
+    mo, k, f = _planar_kernel(setup, P, c, 12, keep)
+    over = f > keep
+    if over.any():
+        mo[over], k[over], f[over] = (v[over] for v in _planar_kernel(setup, P, c, 12, None))
+    _, first, _ = s.refine_poses(h, "bottle", P, c, T_ct, iterations=1, **kw)
     assert (first == 0).sum() >= 20 and (first > 0).sum() >= 20  # both kinds are there
-    assert np.array_equal(matches, np.asarray(k)) and np.array_equal(facing, np.asarray(f))
-    np.testing.assert_allclose(motion, np.asarray(mo), atol=1e-6)
+    assert np.array_equal(matches, k) and np.array_equal(facing, f)
+    np.testing.assert_allclose(motion, mo, atol=1e-6)
     assert (matches[first == 0] == 0).all() and (motion[first == 0] == 0).all()
+
+
+def test_icp_kernels_on_the_facing_samples_pair_what_they_pair_on_all(setup, demo_models, monkeypatch):
+    """The ICP kernels on each pose's first ``keep`` facing samples (Scorer._icp_batches) against
+    the kernels on every sample: the same facing counts, and after one Gauss-Newton step the same
+    correspondences and motions to float32 rounding of the sums. With a FACING_KEEP under what
+    many poses face, the scorer runs those again on all samples and still agrees."""
+    import perch_jax.scoring.scorer as S
+
+    s, h, T_ct, _ = setup
+    P, c = _bottle_icp_poses(setup, demo_models)
+    full = _planar_kernel(setup, P, c, 1, None)
+    assert (full[1] > 0).sum() >= 20
+    top = int(full[2].max())
+    part = _planar_kernel(setup, P, c, 1, top)
+    assert np.array_equal(part[1], full[1]) and np.array_equal(part[2], full[2])
+    np.testing.assert_allclose(part[0], full[0], atol=1e-4)
+    short = _planar_kernel(setup, P, c, 1, top // 2)  # too few slots: fewer pairs, the full facing count
+    assert np.array_equal(short[2], full[2]) and (short[1] < full[1]).any()
+    kw = dict(max_dist=0.02, max_shift=0.02, max_turn=0.2)
+    lw = dict(max_dist=0.02, max_shift=0.02, max_lift=0.01, max_turn=0.2, max_tilt=0.1)
+    local = s.refine_local_poses(h, "bottle", P, T_ct, iterations=1, **lw)
+    monkeypatch.setattr(S, "FACING_KEEP", float(np.median(full[2])) / 400)  # about half the poses run again
+    assert 0.2 < (full[2] > np.ceil(S.FACING_KEEP * 400)).mean() < 1
+    for got, ref in (
+        (s.refine_poses(h, "bottle", P, c, T_ct, iterations=1, **kw), full),
+        (s.refine_local_poses(h, "bottle", P, T_ct, iterations=1, **lw), local),
+    ):
+        assert np.array_equal(got[1], ref[1]) and np.array_equal(got[2], ref[2])
+        np.testing.assert_allclose(got[0], ref[0], atol=1e-4)
 
 
 def test_subset_candidates_score_as_fresh_renders(setup, demo_models):
