@@ -21,12 +21,14 @@ points (P, 3) float32 in the model frame.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
 from perch_jax.geometry.volume import VolumeGrid
 
 SAMPLES = 1024  # interior points per model
+BOX_SLACK = 1e-3  # grid units: far above float32 rounding of the placed points' coordinates (< 1e-4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,7 +37,8 @@ class Solid:
 
     Attributes:
       depth: (nx * ny * nz,) float32, how deep each voxel centre lies inside the surface (m; 0
-        outside), the volume grid's order flattened.
+        outside), flattened in grid order: the volume grid with one voxel of 0 added on every
+        side, so that a point outside the grid reads 0 from the border voxel it is clipped to.
       shape: (nx, ny, nz); origin: (3,) centre of voxel (0, 0, 0); spacing: voxel size (m).
       points: (P, 3) float32 interior points (``interior_points``); radius: the largest
         distance from the model origin to its surface (m), for the bounding-sphere test.
@@ -50,25 +53,52 @@ class Solid:
 
     @classmethod
     def of(cls, volume: VolumeGrid, radius: float, n: int = SAMPLES) -> Solid:
-        depth = np.maximum(-volume.sdf, 0.0).astype(np.float32).ravel()
+        depth = np.pad(np.maximum(-volume.sdf, 0.0).astype(np.float32), 1)
         pts = interior_points(volume, n).astype(np.float32)
-        return cls(depth, tuple(volume.sdf.shape), np.asarray(volume.origin, np.float64), float(volume.spacing), pts, float(radius))
+        origin = np.asarray(volume.origin, np.float64) - volume.spacing
+        return cls(depth.ravel(), depth.shape, origin, float(volume.spacing), pts, float(radius))
+
+    @functools.cached_property
+    def inside_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """((3,), (3,)) the grid coordinates (+ 0.5, as :meth:`depth_of` reads them) that bound
+        every voxel with a depth above 0: [lowest index, highest index + 1) per axis, widened by
+        BOX_SLACK for float32 rounding; an empty box (+inf, -inf) if none."""
+        idx = np.argwhere(self.depth.reshape(self.shape) > 0)
+        if len(idx) == 0:
+            return np.full(3, np.inf), np.full(3, -np.inf)
+        return idx.min(0) - BOX_SLACK, idx.max(0) + 1.0 + BOX_SLACK
 
     def depth_of(self, T_from: np.ndarray, points: np.ndarray, T_self: np.ndarray) -> np.ndarray:
         """(N,) the deepest any of ``points`` (P, 3), placed by each of ``T_from`` (N, 4, 4), lies
         inside this solid placed by ``T_self`` (4, 4) or (N, 4, 4); metres, 0 if none is inside
-        (nearest voxel)."""
+        (nearest voxel).
+
+        Only poses whose points' bounding box, placed, meets :attr:`inside_box` read the grid:
+        every other pose's points all fall in voxels of depth 0, so it is 0 exactly."""
         M = np.linalg.inv(T_self) @ T_from  # (N, 4, 4): points' frame -> this model's frame
         s = 1.0 / self.spacing
         A = (M[..., :3, :3] * s).astype(np.float32)
         b = ((M[..., :3, 3] - self.origin) * s + 0.5).astype(np.float32)
-        g = points[None] @ np.swapaxes(A, -1, -2) + b[:, None]  # (N, P, 3) grid coordinates + 0.5
-        nx, ny, nz = self.shape
-        ok = (g[..., 0] >= 0) & (g[..., 1] >= 0) & (g[..., 2] >= 0) & (g[..., 0] < nx) & (g[..., 1] < ny) & (g[..., 2] < nz)
-        i = g.astype(np.int32)  # floor, where ok
-        flat = (i[..., 0] * ny + i[..., 1]) * nz + i[..., 2]
-        d = np.where(ok, self.depth[np.where(ok, flat, 0)], 0.0)
-        return d.max(-1) if d.shape[-1] else np.zeros(len(d), np.float32)
+        out = np.zeros(len(M), np.float32)
+        if len(points) == 0 or len(M) == 0:
+            return out
+        lo, hi = points.min(0), points.max(0)
+        corners = np.stack(np.meshgrid(*zip(lo, hi), indexing="ij"), -1).reshape(8, 3)
+        c = corners[None] @ np.swapaxes(A, -1, -2) + b[:, None]  # (N, 8, 3)
+        box_lo, box_hi = self.inside_box
+        meets = np.flatnonzero(((c.max(1) >= box_lo) & (c.min(1) < box_hi)).all(1))
+        if meets.size == 0:
+            return out
+        A, b = A[meets], b[meets]
+        flat = None  # (P, n) flat voxel index of every point at every pose, one axis at a time
+        for j, n_j in enumerate(self.shape):
+            g = points @ A[:, j, :].T  # (P, n) grid coordinate + 0.5 (one BLAS product)
+            g += b[:, j]
+            np.clip(g, 0, n_j - 1, out=g)  # outside the grid: a border voxel (depth 0)
+            i = g.astype(np.int32)  # floor
+            flat = i if flat is None else flat * n_j + i
+        out[meets] = self.depth[flat].max(0)
+        return out
 
 
 def interior_points(volume: VolumeGrid, n: int = SAMPLES) -> np.ndarray:

@@ -478,6 +478,11 @@ def intrinsics_array(camera) -> np.ndarray:
 def render_full(meshlets: Meshlets, poses: np.ndarray, camera) -> np.ndarray:
     """Render poses of one mesh (host convenience: numpy in, numpy out).
 
+    Any mesh and batch shares compiled programs with others of its size class: the meshlets are
+    padded with empty ones to a power of two (:func:`meshlet_bucket`), a batch to
+    :func:`batch_bucket` poses (one pose alone: a batch of one, drawn into the whole image), and
+    padding poses draw nothing.
+
     Args:
       meshlets: the mesh; poses: (B, 4, 4) camera-from-model (metres); camera: a Camera.
     Returns:
@@ -487,17 +492,21 @@ def render_full(meshlets: Meshlets, poses: np.ndarray, camera) -> np.ndarray:
     n = len(poses)
     size = (camera.width, camera.height)
     intr = to_device(intrinsics_array(camera))
-    tris = to_device(meshlets.tris)
+    M = meshlets.tris.shape[0]
+    tris = to_device(np.concatenate([meshlets.tris, np.zeros((meshlet_bucket(M) - M, *meshlets.tris.shape[1:]), np.float32)]))
     out = np.zeros((n, camera.height, camera.width), np.float32)
     for s0 in range(0, n, MAX_BATCH):
         chunk = poses[s0 : s0 + MAX_BATCH]
-        nb = batch_bucket(len(chunk))
+        nb = 1 if len(chunk) == 1 else batch_bucket(len(chunk))
         P = to_device(np.concatenate([chunk, np.repeat(chunk[:1], nb - len(chunk), 0)]))
         cls, bbox = prepass(tris, P, intr, size=size, closed=meshlets.closed)
-        roi, origins, empty = roi_for(np.asarray(bbox), size)
+        cls = np.array(cls)
+        cls[len(chunk) :] = -1  # padding poses draw nothing
+        # one pose: its ROI is the whole image (one buffer and read-back shape per image size)
+        roi, origins, empty = roi_for(np.asarray(bbox), size, floor=(size[1], size[0]) if nb == 1 else (0, 0))
         if empty.all():
             continue
-        depth = np.asarray(rasterize(tris, meshlets.closed, P, intr, size, roi, origins, np.asarray(cls)))
+        depth = np.asarray(rasterize(tris, meshlets.closed, P, intr, size, roi, origins, cls))
         h, w = roi
         for b in range(len(chunk)):
             if not empty[b]:
@@ -505,6 +514,12 @@ def render_full(meshlets: Meshlets, poses: np.ndarray, camera) -> np.ndarray:
                 out[s0 + b, r : r + h, c : c + w] = depth[b]
     out[~np.isfinite(out)] = 0.0
     return out
+
+
+def meshlet_bucket(m: int) -> int:
+    """Padded meshlet count of a mesh of m meshlets for :func:`render_full`: a power of two,
+    at least MESHLET_FLOOR (padding meshlets are empty and never drawn)."""
+    return max(MESHLET_FLOOR, 1 << (int(m) - 1).bit_length())
 
 
 BATCH_BUCKETS = (16, 64, 256, 512)

@@ -57,6 +57,36 @@ def test_depth_inside_matches_trimesh_signed_distance():
     assert sb.depth_of(apart[None], sa.points, _pose())[0] == 0.0
 
 
+def test_depth_of_reads_every_points_nearest_voxel():
+    """``depth_of`` (which reads the grid only for poses whose placed points' box meets the
+    solid's inside, one axis at a time) equals the deepest point read one by one from the volume
+    grid (``VolumeGrid.lookup``, float64 nearest voxel): a cylinder in a ring's hole, grazing its
+    outer wall (0-4 mm in, where a box filter too tight by one voxel is seen), and anywhere near
+    it; in a batch and one pose at a time."""
+    ring = trimesh.creation.annulus(r_min=0.025, r_max=0.04, height=0.05)
+    cyl = trimesh.creation.cylinder(radius=0.015, height=0.06, sections=32)
+    vol = build_volume(ring)
+    sr, sc = solids.Solid.of(vol, 0.05), _solid(cyl)
+    rng = np.random.default_rng(1)
+    T = np.stack(
+        [_pose(trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3], rng.uniform(-0.1, 0.1, 3)) for _ in range(400)]
+    )
+    T[:40, :3, 3] = rng.uniform(-0.004, 0.004, (40, 3))  # in the ring's hole: near it, not in it (mostly)
+    for k in range(40, 200):  # upright beside the ring's outer wall, reaching 0-4 mm into it: grazing
+        a, o = rng.uniform(0, 2 * np.pi), rng.uniform(0.0, 0.004)
+        T[k] = _pose(t=((0.04 + 0.015 - o) * np.cos(a), (0.04 + 0.015 - o) * np.sin(a), rng.uniform(-0.02, 0.02)))
+    T_ring = np.eye(4)
+    got = sr.depth_of(T, sc.points, T_ring)
+    M = np.linalg.inv(T_ring) @ T
+    q = np.einsum("nij,pj->npi", M[:, :3, :3], sc.points.astype(np.float64)) + M[:, None, :3, 3]
+    ref = np.maximum(-vol.lookup(q), 0.0).max(1)
+    assert (ref > 0).sum() >= 80 and (ref == 0).sum() >= 80 and ((ref > 0) & (ref < 0.003)).sum() >= 40  # grazing too
+    off = np.abs(got - ref) >= 1e-6
+    assert off.sum() <= 1, (off.sum(), np.abs(got - ref).max())  # float32 against float64 at a voxel's border: 0 of 400 seen
+    one = np.array([sr.depth_of(t[None], sc.points, T_ring)[0] for t in T[:50]])
+    np.testing.assert_array_equal(one, got[:50])
+
+
 def test_colliding_agrees_with_brute_force_trimesh_depths():
     """Random poses of a cylinder about a placed box: ``colliding`` says what the brute-force test
     (trimesh's signed distance of each solid's interior points in the other, both ways) says,

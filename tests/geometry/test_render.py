@@ -151,3 +151,24 @@ def test_batches_larger_than_a_chunk_are_split(demo_paths, camera):
     whole = R.render_full(ml, P, cam)
     parts = np.concatenate([R.render_full(ml, P[:7], cam), R.render_full(ml, P[7:], cam)])
     assert np.array_equal(whole, parts)
+
+
+def test_single_poses_of_meshes_in_one_size_class_share_compiled_programs(camera):
+    """``render_full`` of one pose: meshes of 160 and 200 meshlets (both padded to 256), near
+    and far, left and right in the image, compile one prepass, one buffer and one read-back
+    program between them (the ROI of a single pose is the whole image), and agree with Embree."""
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)  # 1,280 faces
+    cyl = trimesh.creation.cylinder(radius=0.04, height=0.12, sections=400)  # 1,600 faces
+    meshes = [(m, R.build_meshlets(m.vertices, m.faces, closed=True)) for m in (sphere, cyl)]
+    assert [ml.tris.shape[0] for _, ml in meshes] == [160, 208] and {R.meshlet_bucket(ml.tris.shape[0]) for _, ml in meshes} == {256}
+    cam = camera.downsampled(2)
+    poses = list(random_poses(6, np.random.default_rng(4), z=(0.4, 1.0), xy=0.15))
+    fns = (R.prepass, R.new_zbuffer, R.zbuffer_depth)
+    for k, P in enumerate(poses):
+        mesh, ml = meshes[k % 2]
+        ours = R.render_full(ml, P[None], cam)[0]
+        if k == 0:
+            sizes = [f._cache_size() for f in fns]
+        n, ok = agreement(ours, embree_depth(mesh, P, cam))
+        assert n > 50 and ok / n >= 0.995, (k, ok, n)
+    assert [f._cache_size() for f in fns] == sizes
