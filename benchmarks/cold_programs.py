@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from perch_jax.geometry.arrays import join_rows, to_device
-from perch_jax.scoring.jaxconfig import configure
+from perch_jax.geometry.jaxconfig import configure
 
 
 def per_shape(n: int) -> dict:

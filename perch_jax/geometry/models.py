@@ -31,6 +31,7 @@ import numpy as np
 import trimesh
 
 from perch_jax.errors import InputError
+from perch_jax.geometry.jaxconfig import cache_dir
 from perch_jax.geometry.render import Meshlets, build_meshlets
 from perch_jax.geometry.resting import RestingPoses, given_resting_poses, stable_resting_poses
 from perch_jax.geometry.symmetry import Symmetry
@@ -58,10 +59,6 @@ def find_ycbv() -> pathlib.Path | None:
         if c.is_dir() and any(c.glob("*.ply")):
             return c
     return None
-
-
-def cache_dir() -> pathlib.Path:
-    return pathlib.Path(os.environ.get("PERCH_JAX_CACHE", pathlib.Path.home() / ".cache" / "perch-jax"))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -31,6 +31,7 @@ import numpy as np
 from jax import lax
 
 from perch_jax.geometry.arrays import join_rows, to_device
+from perch_jax.geometry.jaxconfig import configure
 
 # Patch sizes of the size classes. Class k rasterises meshlets whose triangles each cover at most
 # LADDER[k] pixel centres along u and along v; the ladder reaches the largest image side allowed.
@@ -488,6 +489,7 @@ def render_full(meshlets: Meshlets, poses: np.ndarray, camera) -> np.ndarray:
     Returns:
       (B, H, W) float32 depth in metres, 0 where nothing is hit.
     """
+    configure()  # the persistent compilation cache, as the scorer has it: synth and model loading render here
     poses = np.asarray(poses, dtype=np.float32).reshape(-1, 4, 4)
     n = len(poses)
     size = (camera.width, camera.height)

@@ -33,11 +33,11 @@ from perch_jax.errors import InputError, NotFoundError
 from perch_jax.geometry import render as R
 from perch_jax.geometry.arrays import join_rows, take_rows, to_device
 from perch_jax.geometry.camera import Camera
+from perch_jax.geometry.jaxconfig import configure
 from perch_jax.geometry.models import ObjectModel
 from perch_jax.scene.observation import Observation, downsample, scoring_factor
 from perch_jax.scoring import cost as C
 from perch_jax.scoring.device import Chunk, Context, Device
-from perch_jax.scoring.jaxconfig import configure
 from perch_jax.scoring.refine import observed_normals, observed_table
 from perch_jax.scoring.requests import Placement, ScoreRequest, ScoreResult, edge_cost, pose_key
 

@@ -1,10 +1,18 @@
-"""Process-wide JAX settings perch-jax relies on (applied once, on first use of the scorer)."""
+"""Process-wide JAX settings perch-jax relies on (applied once, on first use of the scorer or of
+``render.render_full``)."""
 
 from __future__ import annotations
 
 import os
+import pathlib
 
 _done = False
+
+
+def cache_dir() -> pathlib.Path:
+    """perch-jax's cache (model preprocessing, compiled programs): ``$PERCH_JAX_CACHE``, else
+    ``~/.cache/perch-jax``."""
+    return pathlib.Path(os.environ.get("PERCH_JAX_CACHE", pathlib.Path.home() / ".cache" / "perch-jax"))
 
 
 def configure() -> None:
@@ -20,8 +28,6 @@ def configure() -> None:
     if os.environ.get("PERCH_JAX_XLA_CACHE", "1") == "0":
         return
     import jax
-
-    from perch_jax.geometry.models import cache_dir
 
     path = cache_dir() / "xla"
     try:
