@@ -176,8 +176,9 @@ def test_single_poses_of_meshes_in_one_size_class_share_compiled_programs(camera
 
 def test_a_render_alone_fills_the_persistent_compilation_cache(tmp_path):
     """``render_full`` in a fresh process (as ``perch-jax synth`` and model loading use it,
-    without a scorer) writes its compiled programs to ``$PERCH_JAX_CACHE/xla``, and a second
-    process gives the same depth."""
+    without a scorer) points JAX's compilation cache at ``$PERCH_JAX_CACHE/xla`` and writes its
+    programs there (those that compile in over ``jax_persistent_cache_min_compile_time_secs``:
+    at least the raster program), and a second process gives the same depth."""
     import os
     import subprocess
     import sys
@@ -186,9 +187,10 @@ def test_a_render_alone_fills_the_persistent_compilation_cache(tmp_path):
         "import numpy as np, trimesh; from perch_jax.geometry import render as R; from perch_jax.geometry.camera import Camera\n"
         "m = trimesh.creation.box(extents=(0.1, 0.1, 0.1)); P = np.eye(4); P[2, 3] = 0.5\n"
         "d = R.render_full(R.build_meshlets(m.vertices, m.faces, True), P[None], Camera(80, 80, 32, 24, 64, 48))[0]\n"
-        "print(int((d > 0).sum()), round(float(d.sum()), 3))"
+        "import jax; print(int((d > 0).sum()), round(float(d.sum()), 3), jax.config.jax_compilation_cache_dir)"
     )
     env = dict(os.environ, PERCH_JAX_CACHE=str(tmp_path), PERCH_JAX_XLA_CACHE="1")
     out = [subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True).stdout for _ in range(2)]
-    assert len(list((tmp_path / "xla").iterdir())) >= 3  # prepass, raster, read-back (at least)
+    assert out[0].split()[2] == str(tmp_path / "xla")
+    assert any(p.name.startswith("jit_raster_items") for p in (tmp_path / "xla").iterdir())
     assert out[0] == out[1] and int(out[0].split()[0]) > 100
