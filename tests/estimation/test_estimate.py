@@ -8,6 +8,7 @@ Generation Tree for the search's bound, and the user-facing errors by field name
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -44,6 +45,12 @@ def cperch(scene):
     # Search until the bound is proven at w = 5: the same scene as at w = 2 (cost 0.2748, bound
     # 1.22 there, 755 expansions) in 255 expansions, a third of the time (2026-12-24).
     return _estimate(scene, method="cperch", time_limit=None, w=5.0)
+
+
+@pytest.fixture(scope="module")
+def budget30(scene):
+    """C-PERCH at a budget of 30 expansions and no time limit: the same search on any machine."""
+    return _estimate(scene, method="cperch", time_limit=None, max_expansions=30)
 
 
 def test_cperch_finds_every_object(scene, cperch):
@@ -94,7 +101,9 @@ def test_d2p_detections_guide_the_search(scene):
         d = render_full(models[g.obj_id].render.meshlets, g.pose[None], cam)[0]
         v, u = np.nonzero(d > 0)
         dets.append({"label": models[g.obj_id].name, "box": (u.min(), v.min(), u.max() + 1, v.max() + 1), "confidence": 0.9})
-    res = _estimate(scene, method="d2p", detections=dets, time_limit=None, max_expansions=600)
+    # 100 expansions: on this scene the first scene (the dive) already places every object; the
+    # heuristics' own behaviour is test_detection_heuristics_point_at_their_model_near_the_detection
+    res = _estimate(scene, method="d2p", detections=dets, time_limit=None, max_expansions=100)
     assert all(_correct(ds, gts, models, res).values())
     said = []  # an unknown label fails before the set-up (nothing said: not even the table)
     with pytest.raises(InputError, match="detections.label"):
@@ -109,16 +118,17 @@ def test_d2p_detections_guide_the_search(scene):
         _estimate(scene, method="d2p")
 
 
-def test_alpha_sweep_gives_weighted_particles(scene, cperch):
+def test_alpha_sweep_gives_weighted_particles(scene, budget30):
     """The sweep (0.2, 1.0) does not list cfg.alpha = 0.5: it is searched too, and the answer is
     its (costs of different alphas do not compare), never the cheapest alpha's."""
-    res = _estimate(scene, method="cperch", alpha_sweep=(0.2, 1.0), time_limit=None, w=5.0)
+    res = _estimate(scene, method="cperch", alpha_sweep=(0.2, 1.0), time_limit=None, max_expansions=30)
     # The answer is the default alpha's: the same scene, refined poses included, as a search at
-    # alpha = 0.5 alone (each alpha keeps its own refinements).
-    assert [o.model for o in res.objects] == [o.model for o in cperch.objects]
-    for a, b in zip(res.objects, cperch.objects):
+    # alpha = 0.5 alone with the same budget (each alpha has its own budget and refinements).
+    alone = budget30
+    assert [o.model for o in res.objects] == [o.model for o in alone.objects]
+    for a, b in zip(res.objects, alone.objects):
         np.testing.assert_allclose(a.pose, b.pose, atol=1e-9)
-    assert res.cost == pytest.approx(cperch.cost)
+    assert res.cost == pytest.approx(alone.cost)
     assert res.particles
     assert sorted(a for p in res.particles for a in p["alphas"]) == [0.2, 0.5, 1.0]
     # weights are prior masses (Eq. 4.7, uniform prior on [0.2, 1]), not shares of the list:
@@ -179,25 +189,29 @@ def test_reported_bound_holds_over_the_tree_as_the_last_search_saw_it(scene):
 
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts[:2]]
+    base = EstimatorConfig(method="cperch", grid_step=0.08, yaw_step_deg=45, time_limit=None, max_edge_cost=1.1)
+    # One set-up, a fresh tree per search: w and the budget are the search's, not the set-up's,
+    # so every tree has the same states and grid-pose edge costs, enumerated once.
+    problem = set_up(ds.observation(1, 0), objs, base)
+    goals, T = [], SceneTree(problem)
+    stack = [(T.start, ())]
+    while stack:  # every goal of the tree, as its edges (key, grid-pose cost)
+        s, edges = stack.pop()
+        if T.is_goal(s):
+            goals.append(edges)
+            continue
+        stack += [(c, edges + (((s.key, c.gids[-1]), T.batch_terms(s.key, c.gids[-1])[1]),)) for c in T.successors(s).states]
+    assert len(goals) > 10
     for w, budget in ((3.0, None), (1.0, None), (3.0, 400)):
-        cfg = EstimatorConfig(
-            method="cperch", grid_step=0.08, yaw_step_deg=45, time_limit=None, w=w, max_edge_cost=1.1, max_expansions=budget
-        )
-        P = SceneTree(set_up(ds.observation(1, 0), objs, cfg))
+        cfg = dataclasses.replace(base, w=w, max_expansions=budget)
+        P = SceneTree(dataclasses.replace(problem, cfg=cfg))  # nothing evaluated yet
         res, runs = search(P, cfg.alpha, None)
         assert res.goal is not None and math.isfinite(res.bound)
         assert P.evaluated  # lazy edges were evaluated, so the two trees differ
         assert any(r["status"] == "reorder" for r in runs)
         last = [r for r in runs if r["status"] != "reorder"][-1]
         seen = {k: P.evaluated[k] for k in list(P.evaluated)[: last["tree_evaluated"]]}
-        best, stack = math.inf, [(P.start, 0.0)]
-        while stack:
-            s, g = stack.pop()
-            if P.is_goal(s):
-                best = min(best, g)
-                continue
-            succ = P.successors(s)
-            stack += [(c, g + seen.get((s.key, c.gids[-1]), P.batch_terms(s.key, c.gids[-1])[1])) for c in succ.states]
+        best = min(sum(seen.get(k, g) for k, g in edges) for edges in goals)
         assert res.cost <= res.bound * best + 1e-9, (w, budget, res.cost, res.bound, best)
         if budget is not None:  # the anytime sequence: w falls, each search no worse than the first
             ws = [r["w"] for r in runs if r["status"] != "reorder"]
@@ -221,12 +235,12 @@ def test_replicates_can_all_be_not_found(scene):
     assert len(kids) == 1 and kids[0] != one and P.is_goal(kids[0])
 
 
-def test_expansion_budget_is_reproducible_and_never_an_error(scene):
+def test_expansion_budget_is_reproducible_and_never_an_error(scene, budget30):
     """max_expansions with no time limit gives the same poses twice (the second run also reports
     its anytime incumbents: each cheaper than the one before, the last the answer); a hypothesis
     budget far below the grid's size is met by keeping the best-supported hypotheses, not by an
     error."""
-    a = _estimate(scene, method="cperch", time_limit=None, max_expansions=30)
+    a = budget30
     inc = []
     b = _estimate(scene, inc.append, method="cperch", time_limit=None, max_expansions=30)
     assert [o.model for o in a.objects] == [o.model for o in b.objects] and a.cost == b.cost
