@@ -42,9 +42,9 @@ def _estimate(scene, on_incumbent=None, **kw):
 
 @pytest.fixture(scope="module")
 def cperch(scene):
-    # Search until the bound is proven at w = 5: the same scene as at w = 2 (cost 0.2748, bound
-    # 1.22 there, 755 expansions) in 255 expansions, a third of the time (2026-12-24).
-    return _estimate(scene, method="cperch", time_limit=None, w=5.0)
+    # The default w (10), searched until its bound is proven: 89 expansions, bound 2.84, cost
+    # 0.2786, every object found; at w = 5 198 expansions, bound 2.00, cost 0.2787 (2026-12-25).
+    return _estimate(scene, method="cperch", time_limit=None)
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +59,7 @@ def test_cperch_finds_every_object(scene, cperch):
     assert min(g.visib_fract for g in gts) < 0.95  # ... in which something is hidden
     ok = _correct(ds, gts, models, cperch)
     assert all(ok.values()), ok
-    assert cperch.status == "solved" and 1.0 <= cperch.bound <= 5.0  # proven within w (its truth: the enumeration test)
+    assert cperch.status == "solved" and 1.0 <= cperch.bound <= 10.0  # proven within the default w (its truth: the enumeration test)
     # the reported poses agree between the camera and table frames
     for o in cperch.objects:
         np.testing.assert_allclose(cperch.camera_from_table @ o.pose_table, o.pose, atol=1e-6)
