@@ -190,28 +190,24 @@ def test_reported_bound_holds_over_the_tree_as_the_last_search_saw_it(scene):
     ds, gts, models = scene
     objs = [models[g.obj_id] for g in gts[:2]]
     base = EstimatorConfig(method="cperch", grid_step=0.08, yaw_step_deg=45, time_limit=None, max_edge_cost=1.1)
-    # One set-up, a fresh tree per search: w and the budget are the search's, not the set-up's,
-    # so every tree has the same states and grid-pose edge costs, enumerated once.
-    problem = set_up(ds.observation(1, 0), objs, base)
-    goals, T = [], SceneTree(problem)
-    stack = [(T.start, ())]
-    while stack:  # every goal of the tree, as its edges (key, grid-pose cost)
-        s, edges = stack.pop()
-        if T.is_goal(s):
-            goals.append(edges)
-            continue
-        stack += [(c, edges + (((s.key, c.gids[-1]), T.batch_terms(s.key, c.gids[-1])[1]),)) for c in T.successors(s).states]
-    assert len(goals) > 10
+    problem = set_up(ds.observation(1, 0), objs, base)  # w and the budget are the search's, not the set-up's
     for w, budget in ((3.0, None), (1.0, None), (3.0, 400)):
         cfg = dataclasses.replace(base, w=w, max_expansions=budget)
-        P = SceneTree(dataclasses.replace(problem, cfg=cfg))  # nothing evaluated yet
+        P = SceneTree(dataclasses.replace(problem, cfg=cfg))  # a tree of its own: nothing evaluated yet
         res, runs = search(P, cfg.alpha, None)
         assert res.goal is not None and math.isfinite(res.bound)
         assert P.evaluated  # lazy edges were evaluated, so the two trees differ
         assert any(r["status"] == "reorder" for r in runs)
         last = [r for r in runs if r["status"] != "reorder"][-1]
         seen = {k: P.evaluated[k] for k in list(P.evaluated)[: last["tree_evaluated"]]}
-        best = min(sum(seen.get(k, g) for k, g in edges) for edges in goals)
+        best, stack = math.inf, [(P.start, 0.0)]
+        while stack:
+            s, g = stack.pop()
+            if P.is_goal(s):
+                best = min(best, g)
+                continue
+            succ = P.successors(s)
+            stack += [(c, g + seen.get((s.key, c.gids[-1]), P.batch_terms(s.key, c.gids[-1])[1])) for c in succ.states]
         assert res.cost <= res.bound * best + 1e-9, (w, budget, res.cost, res.bound, best)
         if budget is not None:  # the anytime sequence: w falls, each search no worse than the first
             ws = [r["w"] for r in runs if r["status"] != "reorder"]
