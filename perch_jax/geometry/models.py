@@ -18,6 +18,7 @@ Preprocessing is cached on disk by a hash of the file's bytes and the preprocess
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import io
@@ -25,6 +26,7 @@ import json
 import logging
 import os
 import pathlib
+import threading
 import zipfile
 
 import numpy as np
@@ -45,6 +47,9 @@ MAX_EXTENT_M = 3.0  # objects larger than this (after unit conversion) are refus
 MIN_EXTENT_M = 0.005
 DEFAULT_RENDER_FACES = 1000
 CACHE_VERSION = "5"  # 4: steady resting poses kept (resting.stable_resting_poses); 5: render.MESHLET_FLOOR
+LOADED_MAX = 64  # models load_model keeps in memory (the most recently loaded)
+_loaded: collections.OrderedDict = collections.OrderedDict()
+_loaded_lock = threading.Lock()
 
 
 def find_ycbv() -> pathlib.Path | None:
@@ -303,10 +308,20 @@ def load_model(
       resting_poses: explicit (n, 3, 3) table-from-model rotations; default: computed stable poses.
       resting_probabilities: weights of the explicit resting poses (default uniform).
       resting_floor: drop computed resting poses less likely than this.
-      use_cache: reuse and store preprocessing results on disk.
+      use_cache: reuse and store preprocessing results on disk; and in memory: a file loaded again
+        with the same bytes, arguments and disk cache gives the same ObjectModel object (the
+        LOADED_MAX most recent are kept; do not modify a model's arrays or mesh).
     """
+    key = None
     if path is not None:
         raw = pathlib.Path(path).read_bytes() if pathlib.Path(path).exists() else b""
+        if use_cache and raw and resting_poses is None and resting_probabilities is None:
+            spec = Symmetry.parse(symmetry).spec()
+            key = (hashlib.sha256(raw).hexdigest(), str(path), units, name, spec, render_faces, resting_floor, str(cache_dir()))
+            with _loaded_lock:
+                if key in _loaded:
+                    _loaded.move_to_end(key)
+                    return _loaded[key]
         mesh = read_mesh(path)
         name = name or pathlib.Path(path).stem
         source = str(path)
@@ -361,7 +376,19 @@ def load_model(
             render.error["mean"],
             render.error["max"],
         )
-    return ObjectModel(name, mesh, render, volume, resting, symmetry, units_used, digest, source, render_faces)
+    model = ObjectModel(name, mesh, render, volume, resting, symmetry, units_used, digest, source, render_faces)
+    if key is not None:
+        with _loaded_lock:
+            _loaded[key] = model
+            while len(_loaded) > LOADED_MAX:
+                _loaded.popitem(last=False)
+    return model
+
+
+def forget_loaded() -> None:
+    """Drop the models :func:`load_model` keeps in memory (the disk cache stays)."""
+    with _loaded_lock:
+        _loaded.clear()
 
 
 def _diameter(v: np.ndarray) -> float:

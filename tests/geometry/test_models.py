@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from perch_jax.errors import InputError
-from perch_jax.geometry.models import load_model
+from perch_jax.geometry.models import forget_loaded, load_model
 from perch_jax.geometry.shapes import can
 from perch_jax.geometry.symmetry import Symmetry
 
@@ -244,10 +244,38 @@ def test_preprocessing_is_cached_by_content(tmp_path, cache, demo_paths):
     assert len(list((cache / "models").glob("*.npz"))) == 1
     c = load_model(demo_paths["bottle"], units="m", render_faces=300)
     assert c.content_hash != a.content_hash
-    # a corrupt cache entry is ignored and rewritten
+    # a corrupt cache entry is ignored and rewritten (the copy in memory dropped first)
+    forget_loaded()
     for f in (cache / "models").glob("*.npz"):
         f.write_bytes(b"not a zip")
-    assert np.array_equal(load_model(demo_paths["bottle"], units="m").volume.sdf, a.volume.sdf)
+    d = load_model(demo_paths["bottle"], units="m")
+    assert d is not a and np.array_equal(d.volume.sdf, a.volume.sdf)
+
+
+def test_a_file_loaded_again_is_the_same_model_until_its_bytes_or_arguments_change(tmp_path, cache, demo_paths, monkeypatch):
+    """load_model keeps what it loaded in memory: the same file, arguments and disk cache give the
+    same object without reading the mesh again; new bytes, other arguments, another cache or
+    use_cache=False load it afresh."""
+    import shutil
+
+    import perch_jax.geometry.models as models
+
+    path = shutil.copy(demo_paths["bottle"], tmp_path / "bottle.ply")
+    a = load_model(path, units="m")
+    reads, real = [], models.read_mesh
+    monkeypatch.setattr(models, "read_mesh", lambda *x, **k: reads.append(1) or real(*x, **k))  # counts, then reads
+    assert load_model(path, units="m") is a and not reads
+    assert load_model(path, units="m", render_faces=300) is not a and len(reads) == 1
+    assert load_model(path, units="m", use_cache=False) is not a and len(reads) == 2
+    mesh = trimesh.load(path, force="mesh", process=False)
+    mesh.apply_translation([0.001, 0.0, 0.0])
+    mesh.export(path)  # new bytes at the same path
+    b = load_model(path, units="m")
+    assert b is not a and b.content_hash != a.content_hash and len(reads) == 3
+    assert load_model(path, units="m") is b and len(reads) == 3
+    monkeypatch.setenv("PERCH_JAX_CACHE", str(tmp_path / "other-cache"))
+    assert load_model(path, units="m") is not b and len(reads) == 4
+    assert len(models._loaded) <= models.LOADED_MAX
 
 
 def test_volume_grid_matches_trimesh_containment(demo_paths, cache):
