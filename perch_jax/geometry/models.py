@@ -315,9 +315,10 @@ def load_model(
     key = None
     if path is not None:
         raw = pathlib.Path(path).read_bytes() if pathlib.Path(path).exists() else b""
+        content = hashlib.sha256(raw)  # the file's bytes, hashed once: the memory key and the disk digest
         if use_cache and raw and resting_poses is None and resting_probabilities is None:
             spec = Symmetry.parse(symmetry).spec()
-            key = (hashlib.sha256(raw).hexdigest(), str(path), units, name, spec, render_faces, resting_floor, str(cache_dir()))
+            key = (content.hexdigest(), str(path), units, name, spec, render_faces, resting_floor, str(cache_dir()))
             with _loaded_lock:
                 if key in _loaded:
                     _loaded.move_to_end(key)
@@ -327,7 +328,7 @@ def load_model(
         source = str(path)
     elif vertices is not None and faces is not None:
         mesh = mesh_from_arrays(vertices, faces)
-        raw = np.ascontiguousarray(mesh.vertices).tobytes() + np.ascontiguousarray(mesh.faces).tobytes()
+        content = hashlib.sha256(np.ascontiguousarray(mesh.vertices).tobytes() + np.ascontiguousarray(mesh.faces).tobytes())
         name = name or "model"
         source = "<arrays>"
     else:
@@ -346,7 +347,9 @@ def load_model(
         "resting": None if resting_poses is None else np.asarray(resting_poses, float).round(9).tolist(),
         "resting_p": None if resting_probabilities is None else np.asarray(resting_probabilities, float).round(9).tolist(),
     }
-    digest = hashlib.sha256(raw + json.dumps(params, sort_keys=True).encode()).hexdigest()[:24]
+    h = content.copy()  # = sha256(bytes + params), as before
+    h.update(json.dumps(params, sort_keys=True).encode())
+    digest = h.hexdigest()[:24]
     cached = _cache_load(digest) if use_cache else None
     if cached is not None:
         render, volume, resting = cached
